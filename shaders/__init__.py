@@ -1,0 +1,1 @@
+"""GLSL sources for the skeleton renderer, loaded as package data."""
