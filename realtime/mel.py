@@ -83,8 +83,13 @@ class StreamingMel:
         win = config.window
         bank = aubio.filterbank(config.n_mels, config.fft_size)
         bank.set_mel_coeffs(float(config.sample_rate), float(config.fmin), float(config.fmax))
-        self._mel_basis = np.ascontiguousarray(np.asarray(bank.get_coeffs(), dtype=np.float64).T)
         self._hann = np.hanning(win + 1)[:-1]
+        # Band energy grows with window energy and with bins per band; scale both to the 22.05 kHz
+        # reference so one model hears the same features at 44.1 or 48 kHz as in training.
+        ref_hann = np.hanning(REFERENCE_WINDOW + 1)[:-1]
+        scale = (ref_hann @ ref_hann * REFERENCE_WINDOW) / (self._hann @ self._hann * config.fft_size)
+        basis = np.asarray(bank.get_coeffs(), dtype=np.float64).T * scale
+        self._mel_basis = np.ascontiguousarray(basis)
         self._offsets = np.arange(win)[None, :]
         self._history = np.zeros(win, dtype=np.float64)
         self.reset()
