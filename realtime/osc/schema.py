@@ -1,0 +1,247 @@
+"""THE OSC address table of Choreo: what the feed sends and what the control port accepts.
+
+Everything a stage tool sees over OSC is defined in this file: `FEED_ADDRESSES` and
+`CONTROL_ADDRESSES` are the tables (the README prints them), and the schema classes below are the
+only code that turns a `FeedFrame` into bytes. `P` is the prefix (default `/choreo`).
+
+Units and frames: positions in metres, y up, right-handed, joint order of skeleton.json
+(`JOINT_NAMES`). Time in seconds since the stream started. Every packet is ≤ `MAX_PACKET_BYTES`;
+a frame that needs more is split into several bundles with the same timetag, each opening with
+`P/frame` so the parts can be matched.
+
+Orientations (optional, `orientations=True`): one unit quaternion per bone, (x, y, z, w) order,
+in world axes. Bone k is the one ending at joint k (k = 1..20, parent from `PARENTS`). The
+quaternion is the shortest-arc rotation taking the bone's rest direction to its current
+direction. Rest pose (`REST_DIRECTIONS`): a T-pose facing +z with y up, so the dancer's left is
++x: trunk and head bones point +y, left arm and pelvis→left hip +x, right ones -x, legs -y,
+ankle→toe +z, ankle→heel -z. Positions cannot show a twist about a bone's own axis, so the
+quaternion carries none (swing only).
+"""
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass
+
+import numpy as np
+
+from realtime.osc.codec import FloatMessage, encode_message, osc_string, pack_bundles
+
+MAX_PACKET_BYTES = 1200
+DEFAULT_PREFIX = "/choreo"
+
+# skeleton.json order (tests check this against ../shared/data/tang2018/skeleton.json).
+JOINT_NAMES: tuple[str, ...] = (
+    "pelvis", "spine", "head",
+    "L_shoulder", "L_elbow", "L_forearm", "L_hand",
+    "R_shoulder", "R_elbow", "R_forearm", "R_hand",
+    "L_hip", "L_knee", "L_ankle", "L_heel", "L_toe",
+    "R_hip", "R_knee", "R_ankle", "R_heel", "R_toe",
+)
+PARENTS: tuple[int, ...] = (-1, 0, 1, 1, 3, 4, 5, 1, 7, 8, 9, 0, 11, 12, 13, 13, 0, 16, 17, 18, 18)
+N_JOINTS = len(JOINT_NAMES)
+STYLES: tuple[str, ...] = ("cha-cha", "rumba", "tango", "waltz")
+
+_UP, _DOWN, _LEFT, _RIGHT, _FORWARD, _BACK = (0, 1, 0), (0, -1, 0), (1, 0, 0), (-1, 0, 0), (0, 0, 1), (0, 0, -1)
+REST_DIRECTIONS: dict[str, tuple[int, int, int]] = {  # rest direction of the bone ending at each joint
+    "spine": _UP, "head": _UP,
+    "L_shoulder": _LEFT, "L_elbow": _LEFT, "L_forearm": _LEFT, "L_hand": _LEFT,
+    "R_shoulder": _RIGHT, "R_elbow": _RIGHT, "R_forearm": _RIGHT, "R_hand": _RIGHT,
+    "L_hip": _LEFT, "L_knee": _DOWN, "L_ankle": _DOWN, "L_heel": _BACK, "L_toe": _FORWARD,
+    "R_hip": _RIGHT, "R_knee": _DOWN, "R_ankle": _DOWN, "R_heel": _BACK, "R_toe": _FORWARD,
+}
+BONE_JOINTS: tuple[int, ...] = tuple(range(1, N_JOINTS))  # bone k ends at joint k
+
+# (address, type tags, arguments, when / which schemas). P = prefix.
+FEED_ADDRESSES: tuple[tuple[str, str, str, str], ...] = (
+    ("P/frame", "if", "frame index, time in s since start", "every frame, all schemas; opens every bundle"),
+    ("P/pose", "f×63", "x y z of the 21 joints, skeleton.json order (m, y up)", "every frame, `flat`"),
+    ("P/joint/<name>", "fff", "x y z of one joint (m, y up)", "every frame, 21 messages, `joints`"),
+    ("/joint", "sifff", "joint name, user (1), x y z — OSCeleton layout, no prefix", "every frame, 21 messages, `osceleton`"),
+    ("P/beat", "iff", "beat index, tempo in BPM, confidence 0..1", "only on frames where a beat fires"),
+    ("P/phase", "f", "beat phase 0..1 (0 = on the beat)", "every frame"),
+    ("P/tempo", "f", "current tempo estimate in BPM (0 = none yet)", "every frame"),
+    ("P/style", "s", "dominant style: cha-cha, rumba, tango or waltz", "every frame"),
+    ("P/style/weights", "ffff", "blend weight of cha-cha rumba tango waltz (sum 1)", "every frame"),
+    ("P/orient", "f×80", "20 bone quaternions x y z w, bones ending at joints 1..20", "with orientations, `flat`"),
+    ("P/orient/<name>", "ffff", "quaternion x y z w of the bone ending at <name>", "with orientations, `joints`/`osceleton`"),
+)
+
+# (address, type tags accepted, range, effect). Numbers may come as int or float (i/f).
+CONTROL_ADDRESSES: tuple[tuple[str, str, str, str], ...] = (
+    ("P/style", "s", "cha-cha | rumba | tango | waltz", "dance this style only (weights one-hot)"),
+    ("P/style/<name>", "i|f", "0..1", "blend weight of one style (others kept; renormalised)"),
+    ("P/style/weights", "4 × i|f", "each 0..1, sum > 0", "all four blend weights, order cha-cha rumba tango waltz"),
+    ("P/energy", "i|f", "0..2 (1 = as trained)", "movement amplitude / liveliness"),
+    ("P/hold", "i|f|T|F", "0 or 1 (or T/F)", "1 freezes the pose (the feed keeps sending), 0 releases"),
+    ("P/reset", "none or any", "—", "restart the dancer from its rest state"),
+    ("P/seed", "i (or integral f)", "0..2147483647", "reseed the dance sampler"),
+)
+
+
+@dataclass(frozen=True)
+class BeatEvent:
+    """A beat that fired on this frame."""
+
+    index: int
+    bpm: float
+    confidence: float
+
+
+@dataclass(frozen=True)
+class FeedFrame:
+    """What the feed publishes for one output frame."""
+
+    index: int
+    time: float
+    pose: np.ndarray  # float32 [21, 3], metres, y up
+    beat: BeatEvent | None = None
+    phase: float = 0.0
+    tempo: float = 0.0
+    style: str = STYLES[0]
+    style_weights: tuple[float, float, float, float] | None = None  # None: one-hot on `style`
+
+
+def bone_quaternions(pose: np.ndarray) -> np.ndarray:
+    """Float32 [20, 4] (x, y, z, w): shortest-arc rotation from each bone's rest direction to now.
+
+    A zero-length bone gets the identity; an exactly reversed bone a half turn about an axis
+    perpendicular to the rest direction.
+    """
+    pose = np.asarray(pose, dtype=np.float64).reshape(N_JOINTS, 3)
+    children = np.array(BONE_JOINTS)
+    parents = np.array([PARENTS[j] for j in BONE_JOINTS])
+    rest = np.array([REST_DIRECTIONS[JOINT_NAMES[j]] for j in BONE_JOINTS], dtype=np.float64)
+    bone = pose[children] - pose[parents]
+    length = np.linalg.norm(bone, axis=1, keepdims=True)
+    direction = np.divide(bone, length, out=rest.copy(), where=length > 1e-9)
+    quats = np.empty((len(children), 4))
+    quats[:, :3] = np.cross(rest, direction)
+    quats[:, 3] = 1.0 + np.einsum("ij,ij->i", rest, direction)
+    opposite = quats[:, 3] < 1e-9
+    if opposite.any():  # any axis perpendicular to the rest direction will do
+        helper = np.where(np.abs(rest[opposite, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
+        quats[opposite, :3] = np.cross(rest[opposite], helper)
+        quats[opposite, 3] = 0.0
+    quats /= np.linalg.norm(quats, axis=1, keepdims=True)
+    return quats.astype(np.float32)
+
+
+def rotate(quats: np.ndarray, vectors: np.ndarray) -> np.ndarray:
+    """Rotate vectors [n, 3] by unit quaternions [n, 4] (x, y, z, w); for tests and receivers."""
+    axis, w = quats[:, :3], quats[:, 3:]
+    t = 2.0 * np.cross(axis, vectors)
+    return vectors + w * t + np.cross(axis, t)
+
+
+class FeedSchema:
+    """Base: the per-frame messages every schema shares; subclasses add the pose messages."""
+
+    name = ""
+
+    def __init__(self, prefix: str = DEFAULT_PREFIX, orientations: bool = False,
+                 max_packet_bytes: int = MAX_PACKET_BYTES) -> None:
+        prefix = prefix.rstrip("/")
+        if prefix and (not prefix.startswith("/") or " " in prefix or "#" in prefix):
+            raise ValueError(f"OSC prefix must look like /word[/word...]: {prefix!r}")
+        self.prefix = prefix
+        self.orientations = orientations
+        self.max_packet_bytes = max_packet_bytes
+        self._frame_header = osc_string(f"{prefix}/frame") + osc_string(",if")
+        self._beat_header = osc_string(f"{prefix}/beat") + osc_string(",iff")
+        self._phase_tempo = (osc_string(f"{prefix}/phase") + osc_string(",f"),
+                             osc_string(f"{prefix}/tempo") + osc_string(",f"))
+        self._weights = FloatMessage(f"{prefix}/style/weights", len(STYLES))
+        self._style_messages = {style: encode_message(f"{prefix}/style", "s", (style,)) for style in STYLES}
+        self._orient_headers = [osc_string(f"{prefix}/orient/{JOINT_NAMES[j]}") + osc_string(",ffff")
+                                for j in BONE_JOINTS]
+
+    def encode(self, frame: FeedFrame, timetag: int) -> list[bytes]:
+        """The bundle(s) for one frame, each ≤ max_packet_bytes, all with `timetag`."""
+        pose = np.asarray(frame.pose, dtype=np.float32)
+        if pose.shape != (N_JOINTS, 3):
+            raise ValueError(f"pose must be [{N_JOINTS}, 3], got {list(pose.shape)}")
+        if frame.style not in self._style_messages:
+            raise ValueError(f"unknown style {frame.style!r}; expected one of {', '.join(STYLES)}")
+        lead = self._frame_header + struct.pack(">if", frame.index, frame.time)
+        elements = self._pose_messages(pose)
+        if frame.beat is not None:
+            elements.append(self._beat_header + struct.pack(
+                ">iff", frame.beat.index, frame.beat.bpm, frame.beat.confidence))
+        elements.append(self._phase_tempo[0] + struct.pack(">f", frame.phase))
+        elements.append(self._phase_tempo[1] + struct.pack(">f", frame.tempo))
+        elements.append(self._style_messages[frame.style])
+        weights = frame.style_weights
+        if weights is None:
+            weights = tuple(float(style == frame.style) for style in STYLES)
+        elements.append(self._weights.encode(np.asarray(weights, dtype=np.float32)))
+        if self.orientations:
+            elements.extend(self._orientation_messages(bone_quaternions(pose)))
+        return pack_bundles(timetag, elements, self.max_packet_bytes, lead=lead)
+
+    def _pose_messages(self, pose: np.ndarray) -> list[bytes]:
+        raise NotImplementedError
+
+    def _orientation_messages(self, quats: np.ndarray) -> list[bytes]:
+        """Default: one P/orient/<name> ffff per bone."""
+        raw = quats.astype(">f4").tobytes()
+        return [header + raw[16 * k:16 * k + 16] for k, header in enumerate(self._orient_headers)]
+
+
+
+class FlatSchema(FeedSchema):
+    """Default: the whole pose as one P/pose message of 63 floats (one bundle per frame)."""
+
+    name = "flat"
+
+    def __init__(self, prefix: str = DEFAULT_PREFIX, orientations: bool = False,
+                 max_packet_bytes: int = MAX_PACKET_BYTES) -> None:
+        super().__init__(prefix, orientations, max_packet_bytes)
+        self._pose = FloatMessage(f"{self.prefix}/pose", 3 * N_JOINTS)
+        self._orient = FloatMessage(f"{self.prefix}/orient", 4 * len(BONE_JOINTS))
+
+    def _pose_messages(self, pose: np.ndarray) -> list[bytes]:
+        return [self._pose.encode(pose)]
+
+    def _orientation_messages(self, quats: np.ndarray) -> list[bytes]:
+        return [self._orient.encode(quats)]
+
+
+class JointsSchema(FeedSchema):
+    """One P/joint/<name> x y z message per joint (easy to route per joint in a patch)."""
+
+    name = "joints"
+
+    def __init__(self, prefix: str = DEFAULT_PREFIX, orientations: bool = False,
+                 max_packet_bytes: int = MAX_PACKET_BYTES) -> None:
+        super().__init__(prefix, orientations, max_packet_bytes)
+        self._joint_headers = [osc_string(f"{self.prefix}/joint/{name}") + osc_string(",fff") for name in JOINT_NAMES]
+
+    def _pose_messages(self, pose: np.ndarray) -> list[bytes]:
+        raw = pose.astype(">f4").tobytes()
+        return [header + raw[12 * j:12 * j + 12] for j, header in enumerate(self._joint_headers)]
+
+
+class OsceletonSchema(FeedSchema):
+    """OSCeleton's `/joint s i f f f` (name, user, x, y, z), unprefixed, with our joint names."""
+
+    name = "osceleton"
+
+    def __init__(self, prefix: str = DEFAULT_PREFIX, orientations: bool = False,
+                 max_packet_bytes: int = MAX_PACKET_BYTES, user: int = 1) -> None:
+        super().__init__(prefix, orientations, max_packet_bytes)
+        self._joint_headers = [osc_string("/joint") + osc_string(",sifff") + osc_string(name) + struct.pack(">i", user)
+                               for name in JOINT_NAMES]
+
+    def _pose_messages(self, pose: np.ndarray) -> list[bytes]:
+        raw = pose.astype(">f4").tobytes()
+        return [header + raw[12 * j:12 * j + 12] for j, header in enumerate(self._joint_headers)]
+
+
+SCHEMAS: dict[str, type[FeedSchema]] = {cls.name: cls for cls in (FlatSchema, JointsSchema, OsceletonSchema)}
+
+
+def make_schema(name: str, prefix: str = DEFAULT_PREFIX, orientations: bool = False) -> FeedSchema:
+    """The schema called `name` (flat, joints, osceleton); a ValueError names the choices."""
+    if name not in SCHEMAS:
+        raise ValueError(f"unknown OSC schema {name!r}; choose one of {', '.join(SCHEMAS)}")
+    return SCHEMAS[name](prefix=prefix, orientations=orientations)
