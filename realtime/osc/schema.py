@@ -69,11 +69,11 @@ FEED_ADDRESSES: tuple[tuple[str, str, str, str], ...] = (
 # (address, type tags accepted, range, effect). Numbers may come as int or float (i/f).
 CONTROL_ADDRESSES: tuple[tuple[str, str, str, str], ...] = (
     ("P/style", "s", "cha-cha | rumba | tango | waltz", "dance this style only (weights one-hot)"),
-    ("P/style/<name>", "i|f", "0..1", "blend weight of one style (others kept; renormalised)"),
+    ("P/style/<name>", "i|f", "0..1", "raw weight of one style (others kept); blend = weights / their sum; all-zero refused"),
     ("P/style/weights", "4 × i|f", "each 0..1, sum > 0", "all four blend weights, order cha-cha rumba tango waltz"),
     ("P/energy", "i|f", "0..2 (1 = as trained)", "movement amplitude / liveliness"),
     ("P/hold", "i|f|T|F", "0 or 1 (or T/F)", "1 freezes the pose (the feed keeps sending), 0 releases"),
-    ("P/reset", "none or any", "—", "restart the dancer from its rest state"),
+    ("P/reset", "none, T, or i|f", "no argument, T, or ≥ 0.5 (0/F = button release, ignored)", "restart the dancer from its rest state"),
     ("P/seed", "i (or integral f)", "0..2147483647", "reseed the dance sampler"),
 )
 
