@@ -101,28 +101,51 @@ class FeedFrame:
     style_weights: tuple[float, float, float, float] | None = None  # None: one-hot on `style`
 
 
+def _quaternion_operators() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Constant matrices so bone_quaternions is a few matrix-vector products per frame.
+
+    bones = DIFF @ pose (flat); for unit directions d, the unnormalised shortest-arc quaternion is
+    (rest × d, 1 + rest·d), linear in d: QUAT @ d + W_ONE. HALF_TURN: an axis ⟂ rest per bone.
+    """
+    n_bones = len(BONE_JOINTS)
+    diff = np.zeros((3 * n_bones, 3 * N_JOINTS))
+    quat = np.zeros((4 * n_bones, 3 * n_bones))
+    half_turn = np.zeros((n_bones, 4))
+    for k, joint in enumerate(BONE_JOINTS):
+        r = np.array(REST_DIRECTIONS[JOINT_NAMES[joint]], dtype=np.float64)
+        for axis in range(3):
+            diff[3 * k + axis, 3 * joint + axis] = 1.0
+            diff[3 * k + axis, 3 * PARENTS[joint] + axis] = -1.0
+        quat[4 * k:4 * k + 3, 3 * k:3 * k + 3] = [[0, -r[2], r[1]], [r[2], 0, -r[0]], [-r[1], r[0], 0]]
+        quat[4 * k + 3, 3 * k:3 * k + 3] = r
+        helper = np.array([1.0, 0.0, 0.0]) if abs(r[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+        axis_vector = np.cross(r, helper)
+        half_turn[k, :3] = axis_vector / np.linalg.norm(axis_vector)
+    w_one = np.tile([0.0, 0.0, 0.0, 1.0], n_bones)
+    return diff, quat, w_one, half_turn
+
+
+_DIFF, _QUAT, _W_ONE, _HALF_TURN = _quaternion_operators()
+_IDENTITY = np.array([0.0, 0.0, 0.0, 1.0])
+
+
 def bone_quaternions(pose: np.ndarray) -> np.ndarray:
     """Float32 [20, 4] (x, y, z, w): shortest-arc rotation from each bone's rest direction to now.
 
     A zero-length bone gets the identity; an exactly reversed bone a half turn about an axis
     perpendicular to the rest direction.
     """
-    pose = np.asarray(pose, dtype=np.float64).reshape(N_JOINTS, 3)
-    children = np.array(BONE_JOINTS)
-    parents = np.array([PARENTS[j] for j in BONE_JOINTS])
-    rest = np.array([REST_DIRECTIONS[JOINT_NAMES[j]] for j in BONE_JOINTS], dtype=np.float64)
-    bone = pose[children] - pose[parents]
-    length = np.linalg.norm(bone, axis=1, keepdims=True)
-    direction = np.divide(bone, length, out=rest.copy(), where=length > 1e-9)
-    quats = np.empty((len(children), 4))
-    quats[:, :3] = np.cross(rest, direction)
-    quats[:, 3] = 1.0 + np.einsum("ij,ij->i", rest, direction)
-    opposite = quats[:, 3] < 1e-9
-    if opposite.any():  # any axis perpendicular to the rest direction will do
-        helper = np.where(np.abs(rest[opposite, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
-        quats[opposite, :3] = np.cross(rest[opposite], helper)
-        quats[opposite, 3] = 0.0
-    quats /= np.linalg.norm(quats, axis=1, keepdims=True)
+    bones = (_DIFF @ np.asarray(pose, dtype=np.float64).reshape(-1)).reshape(-1, 3)
+    lengths = np.sqrt(np.einsum("ij,ij->i", bones, bones))
+    directions = bones / np.maximum(lengths, 1e-9)[:, None]
+    quats = (_QUAT @ directions.reshape(-1) + _W_ONE).reshape(-1, 4)
+    norms = np.sqrt(np.einsum("ij,ij->i", quats, quats))
+    quats /= np.maximum(norms, 1e-12)[:, None]
+    degenerate = lengths < 1e-9
+    reversed_bone = norms < 1e-6
+    if degenerate.any() or reversed_bone.any():
+        quats[reversed_bone] = _HALF_TURN[reversed_bone]
+        quats[degenerate] = _IDENTITY
     return quats.astype(np.float32)
 
 
