@@ -125,6 +125,8 @@ class ControlListener:
                 self.stats.malformed += 1
                 budget -= 1
                 continue
+            if not messages:  # an empty bundle: legal OSC, but nothing we know
+                self.stats.unknown += 1
             for message in messages:
                 if budget <= 0:
                     self.stats.rate_limited += 1
