@@ -18,14 +18,14 @@ class RenderStyle:
     accent_color: Color = (1.00, 0.35, 0.75)        # beat ring and sky lift
     left_color: Color = (0.10, 0.85, 1.00)          # L_ limbs: cyan
     right_color: Color = (1.00, 0.25, 0.60)         # R_ limbs: magenta
-    center_color: Color = (0.95, 0.90, 1.00)        # trunk and girdles
+    center_color: Color = (0.82, 0.78, 1.00)        # trunk and girdles: pale lavender
     joint_color: Color = (1.00, 0.95, 0.70)
     limb_radius: float = 0.035                      # metres
     joint_radius: float = 0.045
     head_radius: float = 0.10
     edge_shade: float = 0.45                        # tube rim brightness relative to its centre
     glow_px: float = 10.0                           # halo width at rest, pixels at 720 lines
-    glow_strength: float = 0.45
+    glow_strength: float = 0.35
     grid_cell: float = 0.5                          # metres
     grid_major: int = 4                             # cells per major line
     grid_line_px: float = 1.2
@@ -33,7 +33,7 @@ class RenderStyle:
     fog_distance: float = 12.0                      # metres where the floor is half in haze
     pulse_decay_s: float = 0.25                     # e-folding time of the beat pulse
     pulse_glow: float = 1.5                         # halo widening at full pulse (x glow_px)
-    pulse_flash: float = 0.25                       # limb flash towards white at full pulse
+    pulse_flash: float = 0.2                       # limb flash towards white at full pulse
     ring_speed: float = 3.0                         # metres per second the beat ring expands
 
     def __post_init__(self) -> None:
