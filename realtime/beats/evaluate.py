@@ -19,8 +19,8 @@ from pathlib import Path
 import aubio
 import mir_eval
 import numpy as np
-import soundfile as sf
 
+from realtime.audio import FileSource
 from realtime.beats.tracker import BeatTracker, default_hop
 
 BLOCK = 1024  # samples per block handed to the trackers, like a live source
@@ -49,12 +49,10 @@ def tang_clips(data: Path, split: str) -> list[tuple[str, Path, Path]]:
 
 
 def blocks(path: Path) -> Iterator[tuple[np.ndarray, int, int]]:
-    """(mono float32 block, start sample, sample rate), read the way a live file source reads."""
-    with sf.SoundFile(str(path)) as handle:
-        start = 0
-        for block in handle.blocks(blocksize=BLOCK, dtype="float32", always_2d=True):
-            yield block.mean(axis=1).astype(np.float32), start, handle.samplerate
-            start += block.shape[0]
+    """(mono float32 block, start sample, sample rate) from the live code path's file source."""
+    with FileSource(path, block_size=BLOCK, realtime=False) as source:
+        while (block := source.read()) is not None:
+            yield block.samples, block.start, block.sample_rate
 
 
 def track_file(path: Path, make: Callable[[int], BeatTracker] = BeatTracker) -> np.ndarray:

@@ -25,6 +25,7 @@ REFERENCE_RATE = 44100
 REFERENCE_HOP = 512  # 11.6 ms analysis hop at 44.1 kHz; scaled with the sample rate
 LOW_BANDS = 6  # mel bands below ~300 Hz
 MIN_BPM, MAX_BPM = 50.0, 210.0
+TEMPO_STEP = 0.01  # tempo candidates 1 % apart; the peak is interpolated between them
 TEETH = np.arange(1, 9) / 2.0  # comb teeth per tempo candidate: ACF at 0.5, 1, ..., 4 periods
 
 
@@ -82,42 +83,48 @@ class TempoEstimator:
                  prior_octaves: float = 1.0, switch_margin: float = 1.15) -> None:
         self.frame_rate = frame_rate
         self._decay = float(np.exp(-1.0 / (memory_s * frame_rate)))
+        self._mean_decay = float(np.exp(-1.0 / frame_rate))  # 1 s running mean, removed before the ACF
         self._switch_margin = switch_margin
-        self.bpms = np.geomspace(MIN_BPM, MAX_BPM, int(np.log(MAX_BPM / MIN_BPM) / 0.005))
+        self.bpms = np.geomspace(MIN_BPM, MAX_BPM, int(np.log(MAX_BPM / MIN_BPM) / TEMPO_STEP) + 1)
+        self._log_step = float(np.log(self.bpms[1] / self.bpms[0]))
+        self._hold = int(np.ceil(0.03 / TEMPO_STEP))  # follow the local peak within +-3 %
         periods = 60.0 * frame_rate / self.bpms
         self.max_lag = int(np.ceil(TEETH[-1] * periods.max())) + 2
         teeth = periods[:, None] * TEETH[None, :]
-        self._lag_lo = np.floor(teeth).astype(np.intp)
-        self._frac = (teeth - self._lag_lo).astype(np.float64)
+        lower = np.floor(teeth).astype(np.intp)
+        upper_weight = teeth - lower
+        # one gather + multiply + sum reads every tooth with linear interpolation between lags
+        self._tooth_lags = np.concatenate([lower, lower + 1], axis=1)
+        self._tooth_weights = np.concatenate([1.0 - upper_weight, upper_weight], axis=1) / TEETH.size
         self._prior = np.exp(-0.5 * (np.log2(self.bpms / prior_bpm) / prior_octaves) ** 2)
-        self._history = np.zeros(self.max_lag + 1)
-        self._acf = np.zeros(self.max_lag + 2)
-        self._lags = np.arange(self.max_lag + 1)
-        self._head = 0
-        self._mean = 0.0
-        self._mean_decay = float(np.exp(-1.0 / frame_rate))  # 1 s running mean removal
-        self._state: int | None = None
-        self.period = 60.0 * frame_rate / prior_bpm
-        self.strength = 0.0
+        size = self.max_lag + 1
+        self._history = np.zeros(2 * size)  # written twice so the last ``size`` values are one slice
+        self._acf = np.zeros(size)
+        self._product = np.zeros(size)
+        self.reset()
 
     def push(self, value: float) -> None:
-        """Add one envelope value (cheap: one vector multiply-add over the lags)."""
+        """Add one envelope value: one multiply-add over all lags."""
         self._mean = self._mean_decay * self._mean + (1.0 - self._mean_decay) * value
         centred = value - self._mean
-        self._head = (self._head + 1) % self._history.size
+        size = self._acf.size
+        self._head = (self._head + 1) % size
         self._history[self._head] = centred
-        past = self._history[(self._head - self._lags) % self._history.size]
-        self._acf[: self.max_lag + 1] = self._decay * self._acf[: self.max_lag + 1] + centred * past
+        self._history[self._head + size] = centred
+        past = self._history[self._head + 1:self._head + size + 1][::-1]  # past[lag]
+        np.multiply(past, centred, out=self._product)
+        self._acf *= self._decay
+        self._acf += self._product
 
     def update(self) -> float:
         """Re-read the tempo from the autocorrelation; returns the period in hops."""
         acf = self._acf
-        comb = (acf[self._lag_lo] * (1.0 - self._frac) + acf[self._lag_lo + 1] * self._frac).mean(axis=1)
+        comb = (acf[self._tooth_lags] * self._tooth_weights).sum(axis=1)
         score = np.maximum(comb, 0.0) * self._prior
         best = int(np.argmax(score))
         if self._state is not None:
-            lo, hi = max(self._state - 6, 0), min(self._state + 7, score.size)
-            local = lo + int(np.argmax(score[lo:hi]))
+            lo = max(self._state - self._hold, 0)
+            local = lo + int(np.argmax(score[lo:self._state + self._hold + 1]))
             if score[best] < self._switch_margin * score[local]:
                 best = local
         self._state = best
@@ -127,10 +134,9 @@ class TempoEstimator:
             curvature = left - 2.0 * mid + right
             if curvature < 0.0:
                 offset = 0.5 * (left - right) / curvature
-        log_step = np.log(self.bpms[1] / self.bpms[0])
-        bpm = self.bpms[best] * np.exp(offset * log_step)
+        bpm = self.bpms[best] * np.exp(offset * self._log_step)
         self.period = 60.0 * self.frame_rate / bpm
-        self.strength = float(np.clip(comb[best] / acf[0], 0.0, 1.0)) if acf[0] > 0 else 0.0
+        self.strength = min(max(comb[best] / acf[0], 0.0), 1.0) if acf[0] > 0.0 else 0.0
         return self.period
 
     def reset(self) -> None:
@@ -138,7 +144,8 @@ class TempoEstimator:
         self._acf[:] = 0.0
         self._head = 0
         self._mean = 0.0
-        self._state = None
+        self._state: int | None = None
+        self.period = 60.0 * self.frame_rate / 120.0
         self.strength = 0.0
 
 
@@ -160,13 +167,16 @@ class BeatTracker:
         self._silence_power = 10.0 ** (silence_db / 10.0)
         self._power_decay = float(np.exp(-1.0 / (0.2 * self.frame_rate)))
         self._silence_hold = int(1.0 * self.frame_rate)  # hops of silence until confidence reaches 0
-        self._comb_beats = beats_in_phase_comb
-        self._comb_weights = 0.8 ** np.arange(beats_in_phase_comb)
+        self._comb_steps = np.arange(beats_in_phase_comb)
+        self._comb_weights = 0.8 ** self._comb_steps
         self._tempo_every = tempo_every
         self._low_weight = low_weight
         self.onsets = OnsetEnvelope(self.sample_rate, self.hop)
         self.tempo = TempoEstimator(self.frame_rate)
-        self._envelope = np.zeros(int(8.0 * self.frame_rate) + 4)
+        # ring of the beat envelope; longer than the phase comb reaches back (beats x slowest period)
+        reach = beats_in_phase_comb * 60.0 / MIN_BPM + 1.0
+        self._raw = np.zeros(int(reach * self.frame_rate) + 4)
+        self._envelope = np.zeros_like(self._raw)
         self._pending = np.zeros(self.hop, np.float32)
         self.reset()
 
@@ -174,6 +184,7 @@ class BeatTracker:
         """Forget everything: the next ``process`` starts a new stream."""
         self.onsets.reset()
         self.tempo.reset()
+        self._raw[:] = 0.0
         self._envelope[:] = 0.0
         self._filled = 0
         self._frames = 0
@@ -217,10 +228,11 @@ class BeatTracker:
         return states
 
     def _step(self, hop_samples: np.ndarray) -> BeatState:
-        np.nan_to_num(hop_samples, copy=False, nan=0.0, posinf=1.0, neginf=-1.0)
-        np.clip(hop_samples, -1.0, 1.0, out=hop_samples)
         now = self._clock
         power = float(np.dot(hop_samples, hop_samples)) / self.hop
+        if not np.isfinite(power):  # NaN/inf from a broken source: treat as silence, keep going
+            hop_samples[:] = 0.0
+            power = 0.0
         self._power = self._power_decay * self._power + (1.0 - self._power_decay) * power
         if self._power > self._silence_power:
             self._silent_hops = 0
@@ -228,8 +240,7 @@ class BeatTracker:
         else:
             self._silent_hops += 1
         flux, low_flux = self.onsets.process(hop_samples)
-        self._envelope[self._frames % self._envelope.size] = flux + self._low_weight * low_flux
-        self._frames += 1
+        self._store_envelope(flux + self._low_weight * low_flux)
         self.tempo.push(flux)
         if self._frames % self._tempo_every == 0:
             self.tempo.update()
@@ -237,8 +248,7 @@ class BeatTracker:
         activity = max(0.0, 1.0 - self._silent_hops / self._silence_hold)
 
         if not self._locked and activity > 0.0 and self._active_hops >= self._lock_after:
-            self.tempo.update()
-            period = self.tempo.period * self.hop
+            period = self.tempo.update() * self.hop
             beat = self._grid_beat_near(now - period / 2.0, period)
             self._last_beat = beat
             self._next_beat = beat + period
@@ -251,8 +261,7 @@ class BeatTracker:
         beat_sample: int | None = None
         if self._locked:
             if not self._corrected and now >= self._last_beat + 0.5 * period + self._latency:
-                found = self._grid_beat_near(self._last_beat, period)
-                error = found - self._last_beat
+                error = self._grid_beat_near(self._last_beat, period) - self._last_beat
                 self._next_beat = self._last_beat + period + self._pll_gain * error
                 self._corrected = True
             if self._next_beat <= now:
@@ -263,20 +272,26 @@ class BeatTracker:
                 self._next_beat = self._last_beat + period
                 self._corrected = False
             if activity == 0.0 and self._silent_hops > 4 * self._silence_hold:
-                self._locked = False
+                self._locked = False  # a long silence: lock on afresh when sound returns
                 self._active_hops = 0
-        confidence = activity * self.tempo.strength if self._locked else 0.0
-        span = max(self._next_beat - self._last_beat, 1.0)
-        phase = float(np.clip((now - self._last_beat) / span, 0.0, 1.0)) if self._locked else 0.0
-        return BeatState(
-            sample=now,
-            beat=fired,
-            beat_sample=beat_sample,
-            bpm=60.0 * self.sample_rate / period,
-            confidence=float(np.clip(confidence, 0.0, 1.0)),
-            next_beat_sample=int(round(self._next_beat)) if self._locked else now + int(period),
-            phase=phase,
-        )
+            confidence = activity * self.tempo.strength
+            span = max(self._next_beat - self._last_beat, 1.0)
+            phase = min(max((now - self._last_beat) / span, 0.0), 1.0)
+            next_beat = int(round(self._next_beat))
+        else:
+            confidence = phase = 0.0
+            next_beat = now + int(period)
+        return BeatState(now, fired, beat_sample, 60.0 * self.sample_rate / period, confidence, next_beat, phase)
+
+    def _store_envelope(self, value: float) -> None:
+        """Keep the beat envelope, lightly smoothed (1-2-1) so a beat one hop early or late still counts."""
+        size = self._envelope.size
+        frame = self._frames
+        self._raw[frame % size] = value
+        if frame >= 1:
+            self._envelope[(frame - 1) % size] = (0.5 * self._raw[(frame - 1) % size]
+                                                  + 0.25 * (self._raw[(frame - 2) % size] + value))
+        self._frames = frame + 1
 
     def _grid_beat_near(self, guess: float, period: float) -> float:
         """The beat position within half a period of ``guess`` that best fits the past envelope.
@@ -285,23 +300,12 @@ class BeatTracker:
         earlier, so a single missing or extra onset cannot move the grid.
         """
         period_hops = period / self.hop
-        # envelope frame f covers samples ending at (f + 1) * hop; its peak marks an onset ``latency`` earlier
-        guess_frame = (guess + self._latency) / self.hop - 1.0 - self._clock_origin_frames()
-        half = int(np.ceil(period_hops / 2.0))
-        offsets = np.arange(-half, half + 1)
-        teeth = guess_frame + offsets[:, None] - period_hops * np.arange(self._comb_beats)[None, :]
+        origin = (self._clock - self._frames * self.hop) / self.hop  # envelope frame 0 ended at origin + 1 hop
+        # envelope frame f covers samples up to (f + 1) * hop; its peak marks an onset ``latency`` earlier
+        guess_frame = (guess + self._latency) / self.hop - 1.0 - origin
+        offsets = np.arange(-int(np.ceil(period_hops / 2.0)), int(np.ceil(period_hops / 2.0)) + 1)
+        teeth = guess_frame + offsets[:, None] - period_hops * self._comb_steps[None, :]
         frames = np.rint(teeth).astype(np.intp)
-        valid = (frames >= max(self._frames - self._envelope.size, 0)) & (frames < self._frames)
-        values = np.where(valid, self._smoothed(frames), 0.0)
-        score = values @ self._comb_weights
-        best = int(np.argmax(score))
-        return guess + offsets[best] * self.hop
-
-    def _smoothed(self, frames: np.ndarray) -> np.ndarray:
-        size = self._envelope.size
-        env = self._envelope
-        return 0.5 * env[frames % size] + 0.25 * (env[(frames - 1) % size] + env[(frames + 1) % size])
-
-    def _clock_origin_frames(self) -> float:
-        """Frame index offset: envelope frame 0 ended at sample ``origin + hop``."""
-        return (self._clock - self._frames * self.hop) / self.hop
+        np.minimum(frames, self._frames - 2, out=frames)  # the newest frame is not smoothed yet
+        score = self._envelope[frames % self._envelope.size] @ self._comb_weights
+        return guess + offsets[int(np.argmax(score))] * self.hop
