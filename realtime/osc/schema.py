@@ -63,17 +63,17 @@ FEED_ADDRESSES: tuple[tuple[str, str, str, str], ...] = (
     ("P/style", "s", "dominant style: cha-cha, rumba, tango or waltz", "every frame"),
     ("P/style/weights", "ffff", "blend weight of cha-cha rumba tango waltz (sum 1)", "every frame"),
     ("P/orient", "f×80", "20 bone quaternions x y z w, bones ending at joints 1..20", "with orientations, `flat`"),
-    ("P/orient/<name>", "ffff", "quaternion x y z w of the bone ending at <name>", "with orientations, `joints`/`osceleton`"),
+    ("P/orient/<name>", "ffff", "quaternion x y z w of the bone ending at joint `<name>`", "with orientations, `joints`/`osceleton`"),
 )
 
-# (address, type tags accepted, range, effect). Numbers may come as int or float (i/f).
+# (address, type tags accepted, range, effect). Numbers may come as i or f (d and h are accepted too).
 CONTROL_ADDRESSES: tuple[tuple[str, str, str, str], ...] = (
-    ("P/style", "s", "cha-cha | rumba | tango | waltz", "dance this style only (weights one-hot)"),
-    ("P/style/<name>", "i|f", "0..1", "raw weight of one style (others kept); blend = weights / their sum; all-zero refused"),
-    ("P/style/weights", "4 × i|f", "each 0..1, sum > 0", "all four blend weights, order cha-cha rumba tango waltz"),
-    ("P/energy", "i|f", "0..2 (1 = as trained)", "movement amplitude / liveliness"),
-    ("P/hold", "i|f|T|F", "0 or 1 (or T/F)", "1 freezes the pose (the feed keeps sending), 0 releases"),
-    ("P/reset", "none, T, or i|f", "no argument, T, or ≥ 0.5 (0/F = button release, ignored)", "restart the dancer from its rest state"),
+    ("P/style", "s", "cha-cha, rumba, tango, waltz (case, - and _ ignored)", "dance this style only (weights one-hot)"),
+    ("P/style/<name>", "i or f", "0..1", "raw weight of one style (others kept); blend = weights / their sum; all-zero refused"),
+    ("P/style/weights", "4 × (i or f)", "each 0..1, sum > 0", "all four blend weights, order cha-cha rumba tango waltz"),
+    ("P/energy", "i or f", "0..2 (1 = as trained)", "movement amplitude / liveliness"),
+    ("P/hold", "i, f, T or F", "0..1 (≥ 0.5 = on) or T/F", "1 freezes the pose (the feed keeps sending), 0 releases"),
+    ("P/reset", "none, T, i or f", "no argument, T, or ≥ 0.5 (0/F = button release, ignored)", "restart the dancer from its rest state"),
     ("P/seed", "i (or integral f)", "0..2147483647", "reseed the dance sampler"),
 )
 
@@ -268,3 +268,16 @@ def make_schema(name: str, prefix: str = DEFAULT_PREFIX, orientations: bool = Fa
     if name not in SCHEMAS:
         raise ValueError(f"unknown OSC schema {name!r}; choose one of {', '.join(SCHEMAS)}")
     return SCHEMAS[name](prefix=prefix, orientations=orientations)
+
+
+def address_tables_markdown(prefix: str = DEFAULT_PREFIX) -> str:
+    """Both tables as markdown (for the README): `python -m realtime.osc.schema`."""
+    lines = ["**Feed** (Choreo → you)", "", "| address | types | arguments | sent |", "|---|---|---|---|"]
+    lines += [f"| `{a.replace('P/', prefix + '/')}` | `{t}` | {args} | {when} |" for a, t, args, when in FEED_ADDRESSES]
+    lines += ["", "**Control** (you → Choreo)", "", "| address | types | range | effect |", "|---|---|---|---|"]
+    lines += [f"| `{a.replace('P/', prefix + '/')}` | `{t}` | {r} | {e} |" for a, t, r, e in CONTROL_ADDRESSES]
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    print(address_tables_markdown())
