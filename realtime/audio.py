@@ -56,11 +56,15 @@ class InputHealth:
         """Count problems in a mono block and make it finite, in place."""
         self.blocks += 1
         self.samples += mono.size
-        finite = np.isfinite(mono)
-        if not finite.all():
-            self.nonfinite_samples += int(mono.size - np.count_nonzero(finite))
-            mono[~finite] = 0.0
-        peak = float(np.max(np.abs(mono))) if mono.size else 0.0
+        if not mono.size:
+            return
+        low, high = float(mono.min()), float(mono.max())  # NaN propagates; no temporaries
+        if not (np.isfinite(low) and np.isfinite(high)):
+            bad = ~np.isfinite(mono)
+            self.nonfinite_samples += int(np.count_nonzero(bad))
+            mono[bad] = 0.0
+            low, high = float(mono.min()), float(mono.max())
+        peak = max(-low, high)
         if peak == 0.0:
             self.silent_blocks += 1
         elif peak >= self.CLIP_LEVEL:
