@@ -11,6 +11,7 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import BinaryIO
 
 import numpy as np
 import soundfile as sf
@@ -81,14 +82,19 @@ class FileSource:
     otherwise blocks come as fast as they are asked for.
     """
 
-    def __init__(self, path: str | Path, block_size: int = 1024, realtime: bool = False) -> None:
-        self.path = Path(path)
+    def __init__(self, path: str | Path | BinaryIO, block_size: int = 1024, realtime: bool = False) -> None:
         if block_size < 1:
             raise ValueError("block_size must be >= 1")
-        if not self.path.exists():
-            raise AudioInputError(f"audio file not found: {self.path}")
+        if isinstance(path, (str, Path)):
+            self.path = Path(path)
+            if not self.path.exists():
+                raise AudioInputError(f"audio file not found: {self.path}")
+            opened: str | BinaryIO = str(self.path)
+        else:  # an open binary file, e.g. the synthesised demo groove
+            self.path = Path(getattr(path, "name", "<stream>"))
+            opened = path
         try:
-            self._file = sf.SoundFile(str(self.path))
+            self._file = sf.SoundFile(opened)
         except (sf.LibsndfileError, RuntimeError, OSError) as err:
             raise AudioInputError(f"cannot read audio file {self.path}: {err}") from None
         if self._file.frames == 0:
