@@ -1,7 +1,9 @@
 """OscFeed against python-osc's server, unreachable and absent peers, target parsing, the CLI."""
 from __future__ import annotations
 
+import signal
 import socket
+import struct
 import subprocess
 import sys
 import threading
@@ -162,3 +164,39 @@ def test_cli_bad_input_is_one_clear_line(tmp_path) -> None:
         assert result.returncode != 0, args
         lines = result.stderr.strip().splitlines()
         assert len(lines) == 1 and message in lines[0], result.stderr
+
+
+def test_a_peer_that_starts_later_receives_from_then_on() -> None:
+    port = free_udp_port()
+    with OscFeed([f"127.0.0.1:{port}"]) as feed:
+        frames = make_frames(6)
+        for frame in frames[:3]:
+            feed.process(frame)
+            time.sleep(0.005)
+        assert feed.stats[0].refused >= 1
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as late:  # e.g. TouchDesigner restarted
+            late.bind(("127.0.0.1", port))
+            late.settimeout(2)
+            # an ICMP error still pending from before may cost the first frame, never more
+            delivered = [feed.process(frame) for frame in frames[3:]]
+            assert delivered[1:] == [1, 1]
+            assert all(late.recv(2048).startswith(b"#bundle\x00") for _ in range(sum(delivered)))
+
+
+def test_cli_loop_runs_until_interrupted_and_reports_counters(tmp_path) -> None:
+    path = tmp_path / "poses.npy"
+    np.save(path, np.zeros((3, N_JOINTS, 3), dtype=np.float32))
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as peer:
+        peer.bind(("127.0.0.1", 0))
+        peer.settimeout(10)
+        process = subprocess.Popen([sys.executable, "-m", "realtime.osc", str(path), "--loop", "--fps", "100",
+                                    "--to", "127.0.0.1:%d" % peer.getsockname()[1]],
+                                   stderr=subprocess.PIPE, text=True)
+        indices = []
+        while len(indices) < 8:  # more frames than the file holds: it looped
+            indices.append(struct.unpack(">i", peer.recv(2048)[40:44])[0])
+        process.send_signal(signal.SIGINT)
+        _, stderr = process.communicate(timeout=10)
+    assert indices == list(range(indices[0], indices[0] + 8))
+    assert process.returncode == 0
+    assert "frames" in stderr and "0 errors" in stderr
