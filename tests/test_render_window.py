@@ -1,0 +1,77 @@
+"""A real glfw window on the X display (Xvfb from tools/with-services.sh), run in a subprocess so
+an Xlib abort could only kill the child, never pytest."""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+from conftest import REPO
+
+# Runs in the child: a headless EGL render first (the pitfall of docs/MACHINE.md is EGL standalone
+# followed by a GLX window in one process), then the show window: draw, read the screen back,
+# resize, fullscreen on and off, close.
+CHILD = r"""
+import json
+import glfw
+import numpy as np
+from realtime.render.camera import CameraRig
+from realtime.render.headless import HeadlessCanvas
+from realtime.render.renderer import DanceScene, SkeletonRenderer
+from realtime.render.synthetic import rest_pose, synthetic_dance
+from realtime.render.style import RenderStyle
+from realtime.render.timeline import PoseTimeline
+from realtime.render.window import ShowWindow
+
+report = {}
+with HeadlessCanvas((64, 64)) as canvas:
+    headless = SkeletonRenderer(canvas.ctx)
+    headless.draw(rest_pose(), CameraRig().process(rest_pose(), 0.0), (64, 64))
+    report["headless_max"] = int(canvas.read_rgb().max())
+    headless.release()
+
+def settle(window):
+    for _ in range(30):
+        glfw.poll_events()
+
+with ShowWindow((320, 240), title="choreo test", vsync=True) as window:
+    report["gl_renderer"] = window.ctx.info["GL_RENDERER"]
+    pose = rest_pose()
+    scene = DanceScene(SkeletonRenderer(window.ctx), PoseTimeline.from_array(pose[None]))
+    draw = lambda size: scene.draw(0.0, size)
+    report["shown"] = window.run(draw, max_frames=3)
+    width, height = window.framebuffer_size
+    image = np.frombuffer(window.ctx.screen.read(components=3, alignment=1), np.uint8).reshape(height, width, 3)[::-1]
+    camera = scene.rig.camera()
+    column, row = camera.to_image(((pose[3] + pose[4]) / 2)[None], (width, height))[0].astype(int)
+    report["upper_arm_pixel"] = image[row, column].tolist()
+    report["left_color"] = [round(c * 255) for c in RenderStyle().left_color]
+    window.resize((400, 300)); settle(window); window.run(draw, max_frames=1)
+    report["resized"] = window.framebuffer_size
+    window.toggle_fullscreen(); settle(window); window.run(draw, max_frames=1)
+    report["fullscreen"] = [window.is_fullscreen, window.framebuffer_size]
+    window.toggle_fullscreen(); settle(window); window.run(draw, max_frames=1)
+    report["windowed"] = [window.is_fullscreen, window.framebuffer_size]
+    window.request_close()
+    report["after_close"] = window.run(draw)
+print(json.dumps(report))
+"""
+
+
+@pytest.mark.skipif(not os.environ.get("DISPLAY"),
+                    reason="no X display: run under tools/with-services.sh (starts Xvfb)")
+def test_show_window_draws_resizes_toggles_fullscreen_and_closes():
+    result = subprocess.run([sys.executable, "-c", CHILD], cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert result.returncode == 0, result.stderr[-2000:]
+    report = json.loads(result.stdout.strip().splitlines()[-1])
+    assert report["headless_max"] > 100
+    assert report["shown"] == 3
+    assert max(abs(a - b) for a, b in zip(report["upper_arm_pixel"], report["left_color"])) <= 30, report
+    assert report["resized"] == [400, 300]
+    is_fullscreen, size = report["fullscreen"]
+    assert is_fullscreen and size[0] > 400
+    assert report["windowed"] == [False, [400, 300]]
+    assert report["after_close"] == 0
