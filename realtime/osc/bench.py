@@ -98,7 +98,7 @@ def run(quick: bool) -> dict:
                     "encode": _summary(encode), "encode_and_send": _summary(send),
                     "packets_per_frame": len(packets_no_beat), "packets_per_beat_frame": len(packets),
                     "bytes_per_frame": sum(len(p) for p in packets_no_beat),
-                    "max_packet_bytes": max(len(p) for p in packets), "send_errors": errors,
+                    "max_packet_bytes": max(len(p) for p in packets + packets_no_beat), "send_errors": errors,
                 }
         results["python_osc_builders_flat_encode"] = _summary(_python_osc_flat(frames))
         results["control_poll"] = _control_poll(100 if quick else 1000)
