@@ -27,6 +27,9 @@ LOW_BANDS = 6  # mel bands below ~300 Hz
 MIN_BPM, MAX_BPM = 50.0, 210.0
 TEMPO_STEP = 0.01  # tempo candidates 1 % apart; the peak is interpolated between them
 TEETH = np.arange(1, 9) / 2.0  # comb teeth per tempo candidate: ACF at 0.5, 1, ..., 4 periods
+# The half-period teeth only count half: they reward a beat that divides in two (most music) without
+# making a sparse pulse (clicks, a lone kick) lose to its own half tempo.
+TOOTH_WEIGHTS = np.where(TEETH % 1.0 == 0.0, 1.0, 0.5) / np.where(TEETH % 1.0 == 0.0, 1.0, 0.5).sum()
 
 
 @dataclass(frozen=True)
@@ -93,9 +96,11 @@ class TempoEstimator:
         teeth = periods[:, None] * TEETH[None, :]
         lower = np.floor(teeth).astype(np.intp)
         upper_weight = teeth - lower
+        self._upper = upper_weight
         # one gather + multiply + sum reads every tooth with linear interpolation between lags
         self._tooth_lags = np.concatenate([lower, lower + 1], axis=1)
-        self._tooth_weights = np.concatenate([1.0 - upper_weight, upper_weight], axis=1) / TEETH.size
+        self._tooth_weights = np.concatenate([(1.0 - upper_weight) * TOOTH_WEIGHTS, upper_weight * TOOTH_WEIGHTS],
+                                             axis=1)
         self._prior = np.exp(-0.5 * (np.log2(self.bpms / prior_bpm) / prior_octaves) ** 2)
         size = self.max_lag + 1
         self._history = np.zeros(2 * size)  # written twice so the last ``size`` values are one slice
@@ -109,6 +114,7 @@ class TempoEstimator:
         centred = value - self._mean
         size = self._acf.size
         self._head = (self._head + 1) % size
+        self._pushed += 1
         self._history[self._head] = centred
         self._history[self._head + size] = centred
         past = self._history[self._head + 1:self._head + size + 1][::-1]  # past[lag]
@@ -118,9 +124,12 @@ class TempoEstimator:
 
     def update(self) -> float:
         """Re-read the tempo from the autocorrelation; returns the period in hops."""
-        acf = self._acf
-        comb = (acf[self._tooth_lags] * self._tooth_weights).sum(axis=1)
-        score = np.maximum(comb, 0.0) * self._prior
+        # divide by the (forgetting-weighted) number of products each lag has summed so far, so that
+        # long lags are not under-counted while the stream is young (that biases towards fast tempi)
+        young = self._pushed - np.arange(self._acf.size)
+        acf = self._acf / np.maximum(1.0 - self._decay ** np.maximum(young, 0), 1e-3)
+        comb = (np.maximum(acf[self._tooth_lags], 0.0) * self._tooth_weights).sum(axis=1)
+        score = comb * self._prior
         best = int(np.argmax(score))
         if self._state is not None:
             lo = max(self._state - self._hold, 0)
@@ -136,13 +145,19 @@ class TempoEstimator:
                 offset = 0.5 * (left - right) / curvature
         bpm = self.bpms[best] * np.exp(offset * self._log_step)
         self.period = 60.0 * self.frame_rate / bpm
-        self.strength = min(max(comb[best] / acf[0], 0.0), 1.0) if acf[0] > 0.0 else 0.0
+        # strength: how periodic the envelope is at the chosen beat, mean correlation at 1..4 periods
+        teeth = self._tooth_lags[best]
+        upper = self._upper[best]
+        at_teeth = acf[teeth[:TEETH.size]] * (1.0 - upper) + acf[teeth[TEETH.size:]] * upper
+        periodicity = float(at_teeth[TEETH % 1.0 == 0.0].mean())
+        self.strength = min(max(periodicity / acf[0], 0.0), 1.0) if acf[0] > 0.0 else 0.0
         return self.period
 
     def reset(self) -> None:
         self._history[:] = 0.0
         self._acf[:] = 0.0
         self._head = 0
+        self._pushed = 0
         self._mean = 0.0
         self._state: int | None = None
         self.period = 60.0 * self.frame_rate / 120.0
@@ -165,8 +180,8 @@ class BeatTracker:
         self._pll_gain = pll_gain
         self._lock_after = int(lock_after_s * self.frame_rate)
         self._silence_power = 10.0 ** (silence_db / 10.0)
-        self._power_decay = float(np.exp(-1.0 / (0.2 * self.frame_rate)))
-        self._silence_hold = int(1.0 * self.frame_rate)  # hops of silence until confidence reaches 0
+        self._power_decay = float(np.exp(-1.0 / (0.1 * self.frame_rate)))
+        self._silence_hold = int(0.5 * self.frame_rate)  # hops below the gate until confidence reaches 0
         self._comb_steps = np.arange(beats_in_phase_comb)
         self._comb_weights = 0.8 ** self._comb_steps
         self._tempo_every = tempo_every

@@ -1,0 +1,157 @@
+"""Online beat tracker on synthetic click tracks: tempo, timing, tempo change, silence, robustness."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from realtime.beats.tracker import BeatState, BeatTracker
+
+LOCKED_AFTER_S = 5.0  # judge beats once the tracker had time to lock (the evaluation skips 5 s too)
+
+
+def click_track(bpm: float | list[tuple[float, float]], seconds: float, sample_rate: int,
+                seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Decaying noise-burst clicks (beat times in s), over a faint noise floor.
+
+    ``bpm`` is one tempo, or a list of (from second, bpm) segments for tempo changes.
+    """
+    segments = [(0.0, bpm)] if np.isscalar(bpm) else bpm
+    beats, t = [], 0.0
+    while t < seconds:
+        beats.append(t)
+        tempo = [b for start, b in segments if start <= t][-1]
+        t += 60.0 / tempo
+    rng = np.random.default_rng(seed)
+    signal = 0.001 * rng.standard_normal(int(seconds * sample_rate))
+    length = int(0.03 * sample_rate)
+    click = rng.standard_normal(length) * np.exp(-np.arange(length) / (0.006 * sample_rate)) * 0.4
+    for beat in beats:
+        at = int(round(beat * sample_rate))
+        part = signal[at:at + length]
+        part += click[:part.size]
+    return signal.astype(np.float32), np.asarray(beats)
+
+
+def run(tracker: BeatTracker, signal: np.ndarray, block: int = 1024, start: int = 0) -> list[BeatState]:
+    states: list[BeatState] = []
+    for offset in range(0, signal.size, block):
+        states.extend(tracker.process(signal[offset:offset + block], start + offset))
+    return states
+
+
+def fired(states: list[BeatState], sample_rate: int, start: int = 0) -> np.ndarray:
+    return np.asarray([(s.beat_sample - start) / sample_rate for s in states if s.beat])
+
+
+def nearest_error(estimated: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    return np.asarray([np.min(np.abs(reference - t)) for t in estimated])
+
+
+@pytest.mark.parametrize(("bpm", "sample_rate"), [(90, 44100), (120, 44100), (128, 48000), (150, 22050)])
+def test_click_tempo_and_beats(bpm: float, sample_rate: int) -> None:
+    signal, reference = click_track(bpm, 20.0, sample_rate)
+    tracker = BeatTracker(sample_rate)
+    states = run(tracker, signal)
+    late = [s for s in states if s.sample > LOCKED_AFTER_S * sample_rate]
+    tempi = np.asarray([s.bpm for s in late])
+    assert np.all(np.abs(tempi / bpm - 1.0) < 0.01), (tempi.min(), tempi.max())
+    beats = fired(states, sample_rate)
+    beats = beats[(beats > LOCKED_AFTER_S) & (beats < 20.0 - 0.1)]
+    expected = reference[(reference > LOCKED_AFTER_S + 0.05) & (reference < 20.0 - 0.1)]
+    assert abs(len(beats) - len(expected)) <= 1
+    assert np.all(nearest_error(beats, reference) < 0.05)
+    assert min(s.confidence for s in late) > 0.3
+
+
+def test_beats_are_causal_and_the_prediction_holds() -> None:
+    sample_rate = 44100
+    tracker = BeatTracker(sample_rate)
+    signal, _ = click_track(120, 15.0, sample_rate)
+    states = run(tracker, signal)
+    predicted_next = None
+    for state in states:
+        if state.beat:
+            # a beat is reported in the hop that contains it (at most one hop late), never ahead
+            assert state.sample - tracker.hop <= state.beat_sample <= state.sample
+            if predicted_next is not None and state.sample > LOCKED_AFTER_S * sample_rate:
+                assert abs(state.beat_sample - predicted_next) < 0.05 * sample_rate
+        assert 0.0 <= state.phase <= 1.0
+        predicted_next = state.next_beat_sample
+
+
+def test_follows_a_tempo_change() -> None:
+    sample_rate = 44100
+    signal, reference = click_track([(0.0, 120.0), (15.0, 135.0)], 35.0, sample_rate)
+    states = run(BeatTracker(sample_rate), signal)
+    settled = 15.0 + 8.0
+    tempi = np.asarray([s.bpm for s in states if s.sample > settled * sample_rate])
+    assert np.all(np.abs(tempi / 135.0 - 1.0) < 0.01)
+    beats = fired(states, sample_rate)
+    assert np.all(nearest_error(beats[beats > settled], reference) < 0.05)
+
+
+def test_silence_stops_beats_and_zeroes_confidence() -> None:
+    sample_rate = 44100
+    signal, _ = click_track(120, 10.0, sample_rate)
+    signal = np.concatenate([signal, np.zeros(6 * sample_rate, np.float32)])
+    states = run(BeatTracker(sample_rate), signal)
+    after = [s for s in states if s.sample > 11.5 * sample_rate]
+    assert all(s.confidence == 0.0 for s in after)
+    assert not any(s.beat for s in after)
+    assert any(s.beat for s in states if s.sample < 10 * sample_rate)
+
+
+def test_digital_silence_never_fires() -> None:
+    states = run(BeatTracker(48000), np.zeros(10 * 48000, np.float32))
+    assert not any(s.beat for s in states)
+    assert all(s.confidence == 0.0 for s in states)
+
+
+def test_nan_inf_and_clipping_are_survived() -> None:
+    sample_rate = 22050
+    signal, reference = click_track(128, 20.0, sample_rate)
+    signal = np.clip(signal * 20.0, -1.0, 1.0)  # hard clipped
+    signal[sample_rate * 7: sample_rate * 7 + 300] = np.nan
+    signal[sample_rate * 9: sample_rate * 9 + 10] = np.inf
+    states = run(BeatTracker(sample_rate), signal)
+    assert all(np.isfinite([s.bpm, s.confidence, s.phase]).all() for s in states)
+    late = [s for s in states if s.sample > 12 * sample_rate]
+    assert np.all(np.abs(np.asarray([s.bpm for s in late]) / 128.0 - 1.0) < 0.01)
+    beats = fired(states, sample_rate)
+    assert np.all(nearest_error(beats[beats > 12.0], reference) < 0.05)
+
+
+def test_block_size_and_clock_origin_do_not_matter() -> None:
+    sample_rate = 44100
+    signal, _ = click_track(128, 12.0, sample_rate)
+    reference = fired(run(BeatTracker(sample_rate), signal, block=512), sample_rate)
+    assert len(reference) > 10
+    rng = np.random.default_rng(1)
+    tracker = BeatTracker(sample_rate)
+    states, offset, origin = [], 0, 10**9
+    while offset < signal.size:
+        size = int(rng.integers(1, 4097))
+        states.extend(tracker.process(signal[offset:offset + size], origin + offset))
+        offset += size
+    assert np.array_equal(fired(states, sample_rate, start=origin), reference)
+    tracker.reset()
+    assert np.array_equal(fired(run(tracker, signal, block=333), sample_rate), reference)
+
+
+def test_dropped_block_keeps_the_clock() -> None:
+    sample_rate = 44100
+    signal, reference = click_track(120, 16.0, sample_rate)
+    tracker = BeatTracker(sample_rate)
+    states = []
+    for offset in range(0, signal.size, 1024):
+        if offset // 1024 == 400:  # the source lost this block
+            continue
+        states.extend(tracker.process(signal[offset:offset + 1024], offset))
+    beats = fired(states, sample_rate)
+    assert np.all(nearest_error(beats[beats > LOCKED_AFTER_S], reference) < 0.05)
+
+
+def test_rejects_a_bad_sample_rate() -> None:
+    with pytest.raises(ValueError, match="sample rate"):
+        BeatTracker(0)
