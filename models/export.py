@@ -1,0 +1,150 @@
+"""Export a trained dancer as a streaming ONNX step graph + metadata JSON.
+
+`python -m models.export --run runs/cdhc --out models/cdhc.onnx` writes models/cdhc.onnx (one frame
+per call; every dilated layer's past frames and the latched anchor are explicit inputs/outputs) and
+models/cdhc.json (skeleton, link lengths, fps, mel parameters, styles, I/O names, provenance).
+`--window` also writes the whole-window graph the benchmark recomputes each frame for comparison.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import sys
+from pathlib import Path
+
+import torch
+from torch import nn
+
+from models.cdhc import CDHCConfig, CDHCDancer
+from realtime.mel import MelConfig
+from realtime.pose import FEATURES, Skeleton
+
+FORMAT = "choreo-dance-step-v1"
+STEP_INPUTS = ("prev_pose", "mel", "beat", "style", "fired", "anchor_valid", "anchor_in")
+STEP_OUTPUTS = ("pose", "anchor_out")
+
+
+class StepGraph(nn.Module):
+    def __init__(self, model: CDHCDancer) -> None:
+        super().__init__()
+        self.model = model
+
+    def forward(self, prev_pose, mel, beat, style, fired, anchor_valid, anchor_in, *states):
+        pose, anchor, new = self.model.step(prev_pose, mel, beat, style, fired, anchor_valid,
+                                            anchor_in, list(states))
+        return (pose, anchor, *new)
+
+
+class WindowGraph(nn.Module):
+    """Whole window, last frame's pose: what recompute-per-frame inference costs.
+
+    The latched anchors come in precomputed (ONNX has no cummax); that gather is negligible.
+    """
+
+    def __init__(self, model: CDHCDancer) -> None:
+        super().__init__()
+        self.model = model
+
+    def forward(self, prev_pose, mel, beat, style, fired, anchor_valid, anchor):
+        pred, _ = self.model(prev_pose, mel, beat, style, fired, anchor_valid, latched_anchor=anchor)
+        return self.model.denormalise(pred[:, -1])
+
+
+def load_checkpoint(path: Path) -> tuple[CDHCDancer, dict]:
+    state = torch.load(path, weights_only=False, map_location="cpu")
+    meta = state["meta"]
+    weights = state["model"]
+    model = CDHCDancer(CDHCConfig.from_dict(meta["config"]),
+                       *(weights[name] for name in ("pose_mean", "pose_std", "mel_mean", "mel_std",
+                                                    "link_lengths", "ancestry")))
+    model.load_state_dict(weights)
+    model.eval()
+    return model, meta
+
+
+def step_example(model: CDHCDancer):
+    cfg = model.config
+    inputs = [torch.zeros(1, FEATURES), torch.zeros(1, cfg.n_mels), torch.zeros(1, cfg.beat_features),
+              torch.zeros(1, cfg.n_styles), torch.zeros(1, 1), torch.zeros(1, 1),
+              torch.zeros(1, FEATURES)]
+    states = [torch.zeros(shape) for shape in model.state_shapes()]
+    return inputs, states
+
+
+def export_step(model: CDHCDancer, path: Path) -> list[str]:
+    inputs, states = step_example(model)
+    state_in = [f"state_in_{i}" for i in range(len(states))]
+    state_out = [f"state_out_{i}" for i in range(len(states))]
+    torch.onnx.export(StepGraph(model), tuple(inputs + states), str(path), dynamo=False,
+                      input_names=list(STEP_INPUTS) + state_in,
+                      output_names=list(STEP_OUTPUTS) + state_out, opset_version=17)
+    return state_in
+
+
+def export_window(model: CDHCDancer, path: Path, frames: int) -> None:
+    cfg = model.config
+    example = (torch.zeros(1, frames, FEATURES), torch.zeros(1, frames, cfg.n_mels),
+               torch.zeros(1, frames, cfg.beat_features), torch.zeros(1, frames, cfg.n_styles),
+               torch.zeros(1, frames), torch.zeros(1, frames), torch.zeros(1, frames, FEATURES))
+    names = ["prev_pose", "mel", "beat", "style", "fired", "anchor_valid", "anchor"]
+    torch.onnx.export(WindowGraph(model), example, str(path), dynamo=False, input_names=names,
+                      output_names=["pose"], opset_version=17,
+                      dynamic_axes={n: {1: "frames"} for n in names})
+
+
+def sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def metadata(model: CDHCDancer, meta: dict, onnx_path: Path, checkpoint: Path) -> dict:
+    mel = MelConfig(sample_rate=22050, fps=meta["fps"]).describe()
+    return {"format": FORMAT, "arch": meta["arch"], "onnx_file": onnx_path.name,
+            "onnx_sha256": sha256(onnx_path), "fps": meta["fps"], "mel": mel,
+            "styles": meta["styles"], "skeleton": meta["skeleton"], "config": meta["config"],
+            "inputs": list(STEP_INPUTS), "outputs": list(STEP_OUTPUTS),
+            "state_shapes": [list(s) for s in model.state_shapes()],
+            "receptive_field_frames": model.receptive_field(), "parameters": meta["parameters"],
+            "seed_poses": meta["seed_poses"], "data_hash": meta["data_hash"],
+            "train_command": meta["command"], "git_revision": meta["git_revision"],
+            "train_time_s": meta.get("train_time_s"), "epochs_trained": meta.get("epochs_done"),
+            "train_ids": meta["train_ids"], "valid_ids": meta["valid_ids"],
+            "checkpoint": str(checkpoint), "metrics": {}}
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--run", default="runs/cdhc", help="training run folder")
+    p.add_argument("--checkpoint", default="checkpoint.pt", help="file in the run folder")
+    p.add_argument("--out", default="models/cdhc.onnx")
+    p.add_argument("--window", type=int, default=0, help="also export a whole-window graph")
+    args = p.parse_args(argv)
+    checkpoint = Path(args.run) / args.checkpoint
+    if not checkpoint.is_file():
+        print(f"error: no checkpoint at {checkpoint}", file=sys.stderr)
+        return 2
+    model, meta = load_checkpoint(checkpoint)
+    train_meta = Path(args.run) / "train_meta.json"
+    if train_meta.is_file():
+        meta.update({k: v for k, v in json.loads(train_meta.read_text()).items()
+                     if k in ("train_time_s",)})
+    meta["epochs_done"] = torch.load(checkpoint, weights_only=False)["epoch"]
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    export_step(model, out)
+    info = metadata(model, meta, out, checkpoint)
+    json_path = out.with_suffix(".json")
+    if json_path.is_file():  # keep metrics measured on an earlier export of the same weights
+        old = json.loads(json_path.read_text())
+        if old.get("onnx_sha256") == info["onnx_sha256"]:
+            info["metrics"] = old.get("metrics", {})
+    json_path.write_text(json.dumps(info, indent=1))
+    if args.window:
+        export_window(model, out.with_name(out.stem + "_window.onnx"), args.window)
+    print(f"wrote {out} ({out.stat().st_size / 1e6:.2f} MB) and {json_path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,43 @@
+"""Turns the beat tracker's per-hop BeatStates into one BeatPhase per video frame."""
+
+from __future__ import annotations
+
+from realtime.dance.runtime import BeatPhase
+
+
+class BeatClock:
+    """Collects BeatStates (any object with sample, beat, bpm, phase, next_beat_sample) and answers,
+    for each video-frame boundary, whether a beat fired since the previous boundary and the phase to
+    the next beat at that boundary (extrapolated from the latest state the tracker has produced).
+    """
+
+    def __init__(self, sample_rate: int, default_bpm: float = 120.0) -> None:
+        self.sample_rate = sample_rate
+        self.default_bpm = default_bpm
+        self.reset()
+
+    def reset(self) -> None:
+        self._pending: list = []
+        self._latest = None
+
+    def process(self, states: list) -> None:
+        self._pending.extend(states)
+
+    def frame(self, boundary: int) -> BeatPhase:
+        """BeatPhase for the video frame that ends at sample `boundary`."""
+        fired = False
+        keep = []
+        for state in self._pending:
+            if state.sample <= boundary:
+                fired = fired or bool(state.beat)
+                self._latest = state
+            else:
+                keep.append(state)
+        self._pending = keep
+        state = self._latest
+        if state is None or not state.bpm or state.bpm <= 0:
+            return BeatPhase(fired, 0.0, 60.0 / self.default_bpm)
+        period = 60.0 / state.bpm * self.sample_rate
+        last_beat = state.next_beat_sample - period
+        phase = (boundary - last_beat) / period
+        return BeatPhase(fired, float(min(max(phase, 0.0), 1.0)), 60.0 / state.bpm)

@@ -1,0 +1,67 @@
+"""Dance step cost on one thread: streaming step graph vs recomputing the receptive field per frame.
+
+`run(quick)` returns a JSON-able dict; `python -m realtime.dance.bench` prints it. The recompute
+baseline is the exported whole-window graph (models/<name>_window.onnx) over one receptive field,
+which is how Listen to Dance ran inference (the whole history re-run for every new frame).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import onnxruntime as ort
+
+from realtime.dance.runtime import DEFAULT_MODEL, BeatPhase, DanceRuntime
+
+
+def _percentiles(samples: list[float]) -> dict:
+    ms = np.asarray(samples) * 1e3
+    return {"median_ms": round(float(np.median(ms)), 4), "p99_ms": round(float(np.percentile(ms, 99)), 4)}
+
+
+def run(quick: bool = True, model_path: Path = DEFAULT_MODEL) -> dict:
+    runtime = DanceRuntime(model_path)
+    rng = np.random.default_rng(0)
+    frames = 300 if quick else 3000
+    mel = rng.normal(-3.0, 2.0, (frames, 80)).astype(np.float32)
+    style = np.full(len(runtime.styles), 1.0 / len(runtime.styles), np.float32)
+    step_times = []
+    for k in range(frames):
+        beat = BeatPhase(k % 12 == 0, (k % 12) / 12.0, 0.48)
+        began = time.perf_counter()
+        runtime.step(mel[k], beat, style)
+        step_times.append(time.perf_counter() - began)
+    result = {"model": model_path.name, "frames": frames,
+              "step": _percentiles(step_times[10:]),
+              "receptive_field_frames": runtime.meta["receptive_field_frames"],
+              "parameters": runtime.meta["parameters"]}
+    window_path = model_path.with_name(model_path.stem + "_window.onnx")
+    if window_path.is_file():
+        options = ort.SessionOptions()
+        options.intra_op_num_threads = options.inter_op_num_threads = 1
+        session = ort.InferenceSession(str(window_path), options, providers=["CPUExecutionProvider"])
+        width = runtime.meta["receptive_field_frames"]
+        feeds = {"prev_pose": np.zeros((1, width, 64), np.float32),
+                 "mel": rng.normal(-3.0, 2.0, (1, width, 80)).astype(np.float32),
+                 "beat": np.zeros((1, width, 4), np.float32),
+                 "style": np.tile(style, (1, width, 1)), "fired": np.zeros((1, width), np.float32),
+                 "anchor_valid": np.zeros((1, width), np.float32),
+                 "anchor": np.zeros((1, width, 64), np.float32)}
+        wanted = {i.name for i in session.get_inputs()}  # unused inputs are pruned at export
+        feeds = {k: v for k, v in feeds.items() if k in wanted}
+        recompute = []
+        for _ in range(20 if quick else 200):
+            began = time.perf_counter()
+            session.run(None, feeds)
+            recompute.append(time.perf_counter() - began)
+        result["recompute"] = _percentiles(recompute[2:])
+        result["speedup_median"] = round(result["recompute"]["median_ms"]
+                                         / result["step"]["median_ms"], 1)
+    return result
+
+
+if __name__ == "__main__":
+    print(json.dumps(run(quick=False)))

@@ -1,0 +1,183 @@
+"""The dance runtime: owns the ONNX step session, its recurrent state and the beat-pose anchors.
+
+One `step` per video frame: a mel frame, the beat phase at the end of that frame and the style
+weights go in; the pose for this frame (world metres, skeleton.json order) comes out. This class is
+the only thing the live show talks to; it needs numpy and onnxruntime only.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import onnxruntime as ort
+
+from realtime.mel import MelConfig
+from realtime.pose import FEATURES, RootIntegrator, Skeleton
+
+FORMAT = "choreo-dance-step-v1"
+DEFAULT_MODEL = Path(__file__).resolve().parents[2] / "models" / "cdhc.onnx"
+
+
+class DanceModelError(RuntimeError):
+    """A dance model is missing, corrupt, or does not match the runtime configuration."""
+
+
+@dataclass(frozen=True)
+class BeatPhase:
+    """Beat information at the end of one video frame."""
+
+    fired: bool        # a beat fired during this frame: latch a new anchor
+    phase: float       # 0..1 from the last beat to the next
+    period_s: float    # current beat period
+
+
+def parse_style(spec: str | dict | np.ndarray | None, styles: list[str]) -> np.ndarray:
+    """'waltz', 'cha-cha=0.5,waltz=0.5', a {name: weight} dict or a weight vector -> weights (sum 1)."""
+    if spec is None or (isinstance(spec, str) and not spec.strip()):
+        weights = np.ones(len(styles))
+    elif isinstance(spec, np.ndarray) or isinstance(spec, (list, tuple)):
+        weights = np.asarray(spec, dtype=np.float64)
+        if weights.shape != (len(styles),):
+            raise ValueError(f"style weights need {len(styles)} values ({', '.join(styles)})")
+    else:
+        if isinstance(spec, str):
+            pairs = {}
+            for part in spec.split(","):
+                name, _, value = part.partition("=")
+                try:
+                    pairs[name.strip()] = float(value) if value else 1.0
+                except ValueError:
+                    raise ValueError(f"bad style weight {part!r} (use name=weight)") from None
+            spec = pairs
+        unknown = [name for name in spec if name not in styles]
+        if unknown:
+            raise ValueError(f"unknown style {unknown[0]!r}; known: {', '.join(styles)}")
+        weights = np.array([float(spec.get(name, 0.0)) for name in styles])
+    if not np.all(np.isfinite(weights)) or np.any(weights < 0) or weights.sum() <= 0:
+        raise ValueError("style weights must be finite, >= 0 and not all zero")
+    return (weights / weights.sum()).astype(np.float32)
+
+
+def load_metadata(model_path: Path) -> dict:
+    json_path = model_path.with_suffix(".json")
+    if not model_path.is_file():
+        raise DanceModelError(f"dance model not found: {model_path}")
+    if not json_path.is_file():
+        raise DanceModelError(f"dance model metadata not found: {json_path}")
+    try:
+        meta = json.loads(json_path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as error:
+        raise DanceModelError(f"corrupt dance model metadata {json_path}: {error}") from None
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+        raise DanceModelError(f"{json_path} is not a {FORMAT} model description")
+    digest = hashlib.sha256(model_path.read_bytes()).hexdigest()
+    if digest != meta.get("onnx_sha256"):
+        raise DanceModelError(f"corrupt dance model {model_path}: sha256 does not match {json_path.name}")
+    return meta
+
+
+def check_metadata(meta: dict, fps: int, mel: MelConfig, joint_names: list[str] | None) -> None:
+    """Fail with one line naming the first mismatch between model and runtime."""
+    if meta["fps"] != fps:
+        raise DanceModelError(f"dance model was trained at {meta['fps']} fps, runtime runs at {fps} fps")
+    expected = mel.describe()
+    for key, value in expected.items():
+        if meta["mel"].get(key) != value:
+            raise DanceModelError(f"dance model mel parameter {key}={meta['mel'].get(key)!r} does not "
+                                  f"match the runtime's {value!r}")
+    if joint_names is not None and list(meta["skeleton"]["joint_names"]) != list(joint_names):
+        raise DanceModelError("dance model skeleton joint order differs from the runtime skeleton")
+
+
+class DanceRuntime:
+    """Streaming dancer: `step` once per video frame, `reset` between songs."""
+
+    def __init__(self, model_path: str | Path = DEFAULT_MODEL, fps: int = 25,
+                 mel_config: MelConfig | None = None, joint_names: list[str] | None = None,
+                 anchors: bool = True, seed: int = 0) -> None:
+        self.model_path = Path(model_path)
+        self.meta = load_metadata(self.model_path)
+        mel_config = mel_config or MelConfig(sample_rate=22050, fps=fps)
+        check_metadata(self.meta, fps, mel_config, joint_names)
+        self.skeleton = Skeleton.from_dict(self.meta["skeleton"])
+        self.styles: list[str] = list(self.meta["styles"])
+        options = ort.SessionOptions()
+        options.intra_op_num_threads = 1
+        options.inter_op_num_threads = 1
+        options.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+        options.log_severity_level = 3
+        try:
+            self.session = ort.InferenceSession(str(self.model_path), options,
+                                                providers=["CPUExecutionProvider"])
+        except Exception as error:  # onnxruntime raises several unrelated types for bad files
+            raise DanceModelError(f"cannot load dance model {self.model_path}: "
+                                  f"{str(error).splitlines()[0]}") from None
+        names = [i.name for i in self.session.get_inputs()]
+        self._state_names = [n for n in names if n.startswith("state_in_")]
+        if names[:len(self.meta["inputs"])] != self.meta["inputs"] or \
+                len(self._state_names) != len(self.meta["state_shapes"]):
+            raise DanceModelError(f"dance model {self.model_path} inputs do not match its metadata")
+        self._output_names = [o.name for o in self.session.get_outputs()]
+        self.anchors = anchors
+        self.seed = seed
+        self.recoveries = 0
+        self.reset()
+
+    def reset(self, seed: int | None = None) -> None:
+        """Start a new dance: zero state, no anchor, a seed pose picked by `seed`."""
+        if seed is not None:
+            self.seed = seed
+        self._states = [np.zeros(s, np.float32) for s in self.meta["state_shapes"]]
+        self._anchor = np.zeros((1, FEATURES), np.float32)
+        self._anchor_valid = np.zeros((1, 1), np.float32)
+        self._prev = None
+        self._integrator = RootIntegrator(self.skeleton)
+        self.frame = 0
+        self.features = np.zeros(FEATURES, np.float32)
+
+    def _seed_pose(self, style: np.ndarray) -> np.ndarray:
+        poses = self.meta["seed_poses"]
+        name = self.styles[int(np.argmax(style))]
+        pool = poses.get(name) or next(iter(poses.values()))
+        pose = np.asarray(pool[self.seed % len(pool)], np.float32).copy()
+        pose[FEATURES - 3:] = 0.0  # start standing still: no velocity, no turn
+        return pose[None]
+
+    def step(self, mel_frame: np.ndarray, beat: BeatPhase,
+             style_weights: np.ndarray | str | dict | None = None) -> np.ndarray:
+        """One video frame -> pose [21, 3] float32 (metres, y up, skeleton.json order)."""
+        style = parse_style(style_weights, self.styles) if not (
+            isinstance(style_weights, np.ndarray) and style_weights.dtype == np.float32
+            and style_weights.shape == (len(self.styles),)) else style_weights
+        if self._prev is None:
+            self._prev = self._seed_pose(style)
+        fired = bool(beat.fired) and self.anchors
+        if fired:
+            self._anchor_valid[:] = 1.0
+        phase = float(np.clip(beat.phase, 0.0, 1.0))
+        period = float(np.clip(beat.period_s, 0.2, 2.0))
+        beat_vec = np.array([[np.sin(2 * np.pi * phase), np.cos(2 * np.pi * phase), phase, period]],
+                            np.float32)
+        feeds = {"prev_pose": self._prev, "mel": np.asarray(mel_frame, np.float32).reshape(1, -1),
+                 "beat": beat_vec, "style": style.reshape(1, -1).astype(np.float32),
+                 "fired": np.array([[1.0 if fired else 0.0]], np.float32),
+                 "anchor_valid": self._anchor_valid, "anchor_in": self._anchor}
+        feeds.update(zip(self._state_names, self._states))
+        outputs = self.session.run(self._output_names, feeds)
+        pose, anchor, states = outputs[0], outputs[1], outputs[2:]
+        if not np.all(np.isfinite(pose)):  # keep the show going: restart the dance in place
+            self.recoveries += 1
+            xz, theta = self._integrator.xz, self._integrator.theta
+            self.reset()
+            self._integrator = RootIntegrator(self.skeleton, xz, theta)
+            self._prev = self._seed_pose(style)
+            pose = self._prev
+        else:
+            self._anchor, self._states, self._prev = anchor, states, pose
+        self.features = pose[0]
+        self.frame += 1
+        return self._integrator.process(pose[0])
