@@ -83,7 +83,7 @@ class TempoEstimator:
     """Beat period (in hops) from an exponentially forgetting autocorrelation of the onset envelope."""
 
     def __init__(self, frame_rate: float, memory_s: float = 4.0, prior_bpm: float = 130.0,
-                 prior_octaves: float = 1.0, switch_margin: float = 1.15) -> None:
+                 prior_octaves: float = 1.0, switch_margin: float = 1.6) -> None:
         self.frame_rate = frame_rate
         self._decay = float(np.exp(-1.0 / (memory_s * frame_rate)))
         self._mean_decay = float(np.exp(-1.0 / frame_rate))  # 1 s running mean, removed before the ACF
@@ -168,9 +168,9 @@ class BeatTracker:
     """Online beat tracker; feed any number of mono float32 samples at a time."""
 
     def __init__(self, sample_rate: int, hop: int | None = None, *, latency_hops: float = 1.0,
-                 pll_gain: float = 0.6, lock_after_s: float = 1.5, silence_db: float = -65.0,
-                 beats_in_phase_comb: int = 6, tempo_every: int = 4,
-                 low_weight: float = 3.0) -> None:
+                 pll_gain: float = 0.9, lock_after_s: float = 1.5, silence_db: float = -65.0,
+                 beats_in_phase_comb: int = 16, tempo_every: int = 4,
+                 low_weight: float = 3.0, phase_decay: float = 0.93) -> None:
         if sample_rate <= 0:
             raise ValueError(f"sample rate must be positive, got {sample_rate}")
         self.sample_rate = int(sample_rate)
@@ -183,7 +183,7 @@ class BeatTracker:
         self._power_decay = float(np.exp(-1.0 / (0.1 * self.frame_rate)))
         self._silence_hold = int(0.5 * self.frame_rate)  # hops below the gate until confidence reaches 0
         self._comb_steps = np.arange(beats_in_phase_comb)
-        self._comb_weights = 0.8 ** self._comb_steps
+        self._comb_weights = phase_decay ** self._comb_steps
         self._tempo_every = tempo_every
         self._low_weight = low_weight
         self.onsets = OnsetEnvelope(self.sample_rate, self.hop)
