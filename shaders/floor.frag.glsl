@@ -3,13 +3,11 @@
 // minor ones fading out where they would shimmer), and a ring expanding from the dancer on a beat.
 in vec2 v_floor_xz;
 in vec3 v_ground;
-in float v_grid_gain;
-in float v_fog;
+in float v_grid_weight;
 
 uniform vec2 u_focus;
 uniform vec3 u_grid_color;
 uniform vec3 u_accent;
-uniform vec3 u_horizon;
 uniform float u_grid_cell;     // metres
 uniform float u_grid_major;    // cells per major line
 uniform float u_grid_line_px;
@@ -30,10 +28,10 @@ void main() {
     float sharp = 1.0 - smoothstep(0.15, 0.6, max(step.x, step.y));
     float minor = grid_lines(cell, step, u_grid_line_px) * sharp;
     float major = grid_lines(cell / u_grid_major, step / u_grid_major, u_grid_line_px * 1.8);
-    vec3 ground = v_ground + u_grid_color * ((0.45 * minor + 0.9 * major) * v_grid_gain);
+    vec3 color = v_ground + u_grid_color * ((0.45 * minor + 0.9 * major) * v_grid_weight);
     if (u_pulse > 0.004) {
         float ring = smoothstep(0.16, 0.0, abs(length(v_floor_xz - u_focus) - u_ring_radius));
-        ground += u_accent * (ring * u_pulse * 1.2);
+        color += u_accent * (ring * u_pulse * 1.2);
     }
-    frag_color = vec4(mix(ground, u_horizon, v_fog), 1.0);
+    frag_color = vec4(color, 1.0);
 }

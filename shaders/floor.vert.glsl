@@ -12,10 +12,11 @@ uniform vec3 u_spot_color;
 uniform float u_grid_radius;   // metres around the dancer where the grid is bright
 uniform float u_fog_distance;  // metres at which the floor is half hidden in the haze
 
+uniform vec3 u_horizon;
+
 out vec2 v_floor_xz;
-out vec3 v_ground;
-out float v_grid_gain;
-out float v_fog;
+out vec3 v_ground;             // lit floor, already blended into the haze
+out float v_grid_weight;       // grid brightness near the dancer, times the haze transmission
 
 // 1 at distance 0, 0 from sqrt(radius_sq) on, smooth, from the squared distance.
 float falloff(float distance_sq, float radius_sq) {
@@ -27,10 +28,11 @@ void main() {
     vec2 floor_xz = u_focus + in_offset;
     float dancer_sq = dot(in_offset, in_offset);
     v_floor_xz = floor_xz;
-    v_ground = (u_floor_color + u_spot_color * falloff(dancer_sq, 7.0)) * (1.0 - 0.6 * falloff(dancer_sq, 0.3));
-    v_grid_gain = 0.2 + 0.8 * falloff(dancer_sq, 3.0 * u_grid_radius * u_grid_radius);
+    vec3 lit = (u_floor_color + u_spot_color * falloff(dancer_sq, 7.0)) * (1.0 - 0.6 * falloff(dancer_sq, 0.3));
     vec2 from_eye = floor_xz - u_eye.xz;
     float range_sq = dot(from_eye, from_eye) + u_eye.y * u_eye.y;
-    v_fog = range_sq / (range_sq + u_fog_distance * u_fog_distance);
+    float fog = range_sq / (range_sq + u_fog_distance * u_fog_distance);
+    v_ground = mix(lit, u_horizon, fog);
+    v_grid_weight = (0.2 + 0.8 * falloff(dancer_sq, 3.0 * u_grid_radius * u_grid_radius)) * (1.0 - fog);
     gl_Position = u_view_proj * vec4(floor_xz.x, 0.0, floor_xz.y, 1.0);
 }

@@ -1,10 +1,12 @@
 #version 330 core
-// A single triangle covering the screen; the sky only needs the pixel's height on screen.
-const vec2 corners[3] = vec2[3](vec2(-1.0, -1.0), vec2(3.0, -1.0), vec2(-1.0, 3.0));
+// A screen-wide band from just below the floor's far edge to the top of the screen: the floor
+// mesh covers everything beneath it, so those pixels are never shaded twice.
+uniform float u_bottom_y;      // NDC height where the band starts
 
 noperspective out float v_ndc_y;
 
 void main() {
-    v_ndc_y = corners[gl_VertexID].y;
-    gl_Position = vec4(corners[gl_VertexID], 0.0, 1.0);
+    vec2 corner = vec2(gl_VertexID % 2 == 0 ? -1.0 : 1.0, gl_VertexID < 2 ? min(u_bottom_y, 1.0) : 1.0);
+    v_ndc_y = corner.y;
+    gl_Position = vec4(corner, 0.0, 1.0);
 }

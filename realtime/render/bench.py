@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import time
 
 import numpy as np
@@ -58,6 +59,9 @@ def run(quick: bool) -> dict:
         "readback_ms_median": round(read_ms, 2),
         "render_with_readback_fps": round(1e3 / (float(np.median(draw_ms)) + read_ms), 1),
         "goal_fps": 60,
+        # llvmpipe shares the CPU with everything else running: read the figures against this.
+        "load_avg_1min": round(os.getloadavg()[0], 2),
+        "cpu_count": os.cpu_count(),
     }
 
 

@@ -25,13 +25,18 @@ def _matrix_bytes(matrix: np.ndarray) -> bytes:
     return np.ascontiguousarray(matrix.T, dtype=np.float32).tobytes()
 
 
-def floor_mesh(radius: float = 60.0, rings: int = 48, segments: int = 72) -> tuple[np.ndarray, np.ndarray]:
-    """A disc of floor offsets (metres) around the dancer, ring radii growing quadratically so
-    the vertices are dense where lighting changes fast (near the dancer) and sparse far away.
+FLOOR_RADIUS_M = 60.0
+
+
+def floor_mesh(radius: float = FLOOR_RADIUS_M, segments: int = 48) -> tuple[np.ndarray, np.ndarray]:
+    """A disc of floor offsets (metres) around the dancer: rings every 15-20 cm across the contact
+    shadow, then geometrically sparser out to `radius` (lighting there varies slowly). Few, large
+    triangles matter on a software rasteriser, where each one has a fixed set-up cost.
 
     Returns float32 [n, 2] offsets and uint32 [m, 3] triangles.
     """
-    radii = radius * (np.arange(1, rings + 1) / rings) ** 2
+    radii = np.concatenate([[0.15, 0.3, 0.45, 0.6, 0.8, 1.0], np.geomspace(1.3, radius, 18)])
+    rings = len(radii)
     angles = np.linspace(0.0, 2.0 * np.pi, segments, endpoint=False)
     ring_points = np.stack([np.cos(angles)[None, :] * radii[:, None],
                             np.sin(angles)[None, :] * radii[:, None]], axis=-1).reshape(-1, 2)
@@ -46,12 +51,14 @@ def floor_mesh(radius: float = 60.0, rings: int = 48, segments: int = 72) -> tup
     return offsets, np.concatenate(triangles).astype(np.uint32)
 
 
-def horizon_ndc_y(camera: Camera, view_proj: np.ndarray) -> float:
-    """Screen height (NDC) where the floor plane meets the sky: a point far away at eye height."""
+def ahead_ndc_y(camera: Camera, view_proj: np.ndarray, distance: float, height: float) -> float:
+    """Screen height (NDC) of the point `distance` metres straight ahead of the eye at `height`."""
     eye, target = np.asarray(camera.eye), np.asarray(camera.target)
     ahead = (target - eye) * (1.0, 0.0, 1.0)
     ahead /= max(np.linalg.norm(ahead), 1e-9)
-    clip = view_proj @ np.append(eye + ahead * 1e4, 1.0)
+    point = eye + ahead * distance
+    point[1] = height
+    clip = view_proj @ np.append(point, 1.0)
     return float(clip[1] / clip[3])
 
 
@@ -122,9 +129,13 @@ class SkeletonRenderer:
         ctx.viewport = (0, 0, width, height)
         ctx.disable(moderngl.DEPTH_TEST | moderngl.CULL_FACE | moderngl.BLEND)
         horizon = tuple(np.add(self.style.sky_horizon, np.multiply(self.style.accent_color, 0.05 * pulse)))
-        self._sky["u_horizon_y"].value = horizon_ndc_y(camera, view_proj)
-        self._sky["u_horizon"].value = horizon
-        self._sky_vao.render(moderngl.TRIANGLES, vertices=3)
+        sky = self._sky
+        sky["u_horizon_y"].value = ahead_ndc_y(camera, view_proj, 1e4, camera.eye[1])
+        # The floor mesh reaches FLOOR_RADIUS_M around the dancer; half that ahead of the eye is
+        # inside it in every direction on screen, so the sky band can start there.
+        sky["u_bottom_y"].value = ahead_ndc_y(camera, view_proj, FLOOR_RADIUS_M / 2, 0.0)
+        sky["u_horizon"].value = horizon
+        self._sky_vao.render(moderngl.TRIANGLE_STRIP, vertices=4)
 
         focus = camera.target[0::2] if pose is None else (float(pose[PELVIS_JOINT, 0]), float(pose[PELVIS_JOINT, 2]))
         floor = self._floor
