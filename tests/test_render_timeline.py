@@ -92,3 +92,30 @@ def test_synthetic_dancer_stays_in_frame_with_the_follow_camera():
     for index, pose in enumerate(poses):
         pixels = rig.process(pose, index / 25).to_image(pose, (1280, 720))
         assert (pixels >= 0).all() and (pixels[:, 0] < 1280).all() and (pixels[:, 1] < 720).all(), index
+
+
+def test_timeline_and_pulse_fed_from_another_thread_while_rendering_reads():
+    import threading
+
+    timeline, beats = PoseTimeline(fps=25.0, capacity=64), BeatPulse()
+    frames = 3000
+
+    def model_thread():
+        for index in range(frames):
+            timeline.push(index, np.full((21, 3), index, np.float32))
+            if index % 12 == 0:
+                beats.on_beat(index / 25)
+
+    pusher = threading.Thread(target=model_thread)
+    pusher.start()
+    readings = []
+    while pusher.is_alive() or not readings:
+        time = len(readings) % frames / 25 + 0.02
+        pose = timeline.process(time)
+        beats.pulse(time)
+        if pose is not None:
+            readings.append(pose)
+    pusher.join()
+    for pose in readings:            # always one consistent, interpolated frame value
+        assert np.ptp(pose) == 0 and 0 <= pose[0, 0] <= frames - 1
+    assert len(timeline) == 64

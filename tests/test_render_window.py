@@ -75,3 +75,30 @@ def test_show_window_draws_resizes_toggles_fullscreen_and_closes():
     assert is_fullscreen and size[0] > 400
     assert report["windowed"] == [False, [400, 300]]
     assert report["after_close"] == 0
+
+
+@pytest.mark.skipif(not os.environ.get("DISPLAY"),
+                    reason="no X display: run under tools/with-services.sh (starts Xvfb)")
+def test_cli_plays_a_pose_file_in_a_window_and_exits(tmp_path):
+    import numpy as np
+
+    from realtime.render.synthetic import synthetic_dance
+
+    np.save(tmp_path / "poses.npy", synthetic_dance(15))      # 0.6 s
+    result = subprocess.run([sys.executable, "-m", "realtime.render", str(tmp_path / "poses.npy"), "--window",
+                             "--size", "320x180"], cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert result.returncode == 0, result.stderr[-2000:]
+
+
+def test_cli_window_without_a_display_is_one_error_line(tmp_path):
+    import numpy as np
+
+    from realtime.render.synthetic import synthetic_dance
+
+    np.save(tmp_path / "poses.npy", synthetic_dance(5))
+    env = {key: value for key, value in os.environ.items() if key not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    result = subprocess.run([sys.executable, "-m", "realtime.render", str(tmp_path / "poses.npy"), "--window"],
+                            cwd=REPO, capture_output=True, text=True, timeout=60, env=env)
+    assert result.returncode != 0
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and "cannot open a window" in lines[0], result.stderr
