@@ -126,15 +126,18 @@ class TempoEstimator:
         """Re-read the tempo from the autocorrelation; returns the period in hops."""
         # divide by the (forgetting-weighted) number of products each lag has summed so far, so that
         # long lags are not under-counted while the stream is young (that biases towards fast tempi)
-        young = self._pushed - np.arange(self._acf.size)
-        acf = self._acf / np.maximum(1.0 - self._decay ** np.maximum(young, 0), 1e-3)
+        # (lags with under a second of products are left unnormalised: too few to trust)
+        young = np.maximum(self._pushed - np.arange(self._acf.size), self.frame_rate)
+        acf = self._acf / (1.0 - self._decay ** young)
         comb = (np.maximum(acf[self._tooth_lags], 0.0) * self._tooth_weights).sum(axis=1)
         score = comb * self._prior
         best = int(np.argmax(score))
         if self._state is not None:
             lo = max(self._state - self._hold, 0)
             local = lo + int(np.argmax(score[lo:self._state + self._hold + 1]))
-            if score[best] < self._switch_margin * score[local]:
+            # no hysteresis while the autocorrelation is still filling up: early choices are provisional
+            margin = 1.0 + (self._switch_margin - 1.0) * min(1.0, self._pushed / self.max_lag)
+            if score[best] < margin * score[local]:
                 best = local
         self._state = best
         offset = 0.0
