@@ -151,3 +151,14 @@ def test_real_dance_is_framed_and_its_bones_are_drawn(canvas, renderer):
             checked += 1
             drawn += np.abs(pixel(image, midpoint) - pixel(empty, midpoint)).max() > 60
     assert drawn / checked > 0.97, (drawn, checked)
+
+
+@pytest.mark.parametrize("dance", ["C_1", "R_1", "T_2", "W_1"])
+def test_follow_camera_keeps_every_joint_of_a_travelling_dance_on_screen(dance):
+    poses = np.load(shared_path("data", "tang2018", "motion", f"{dance}.npy"))
+    travel = np.ptp(poses[:, 0, [0, 2]], axis=0).max()
+    assert travel > 1.0                  # the dancer really crosses the floor
+    rig = CameraRig()
+    for index, pose in enumerate(poses):
+        joints = rig.process(pose, index / 25).to_image(pose, (1280, 720))
+        assert (joints >= 0).all() and (joints[:, 0] < 1280).all() and (joints[:, 1] < 720).all(), index
