@@ -1,0 +1,67 @@
+"""The tracker on real beat-annotated music (shared data) and the command-line entry point."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import soundfile as sf
+
+from realtime.beats import evaluate
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED = Path(os.environ.get("CHOREO_SHARED", REPO.parent / "shared"))
+BEATS_DEV = SHARED / "data" / "beats-dev"
+
+@pytest.mark.skipif(not BEATS_DEV.is_dir(), reason=f"shared beat data not found at {BEATS_DEV}")
+def test_beats_dev_f_measure_beats_raw_aubio() -> None:
+    clips = evaluate.beats_dev_clips(SHARED)
+    assert len(clips) >= 5
+    result = evaluate.evaluate_set(clips, with_aubio=True)
+    ours, aubio = result["mean"]["ours"], result["mean"]["aubio"]
+    # measured 0.76 (aubio 0.49); the threshold leaves room for platform noise, not for a regression
+    assert ours["F"] >= 0.70
+    assert ours["F"] > aubio["F"] + 0.15
+    assert ours["AMLt"] >= 0.70
+
+def run_cli(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "realtime.beats", *args], cwd=REPO, capture_output=True,
+                          text=True, timeout=120)
+
+def test_cli_prints_beats_of_a_click_file(tmp_path: Path) -> None:
+    rate, bpm = 48000, 120.0
+    signal = np.zeros(12 * rate, np.float32)
+    click = (np.random.default_rng(0).standard_normal(900) * np.exp(-np.arange(900) / 250.0) * 0.5)
+    for beat in np.arange(0.0, 12.0, 60.0 / bpm):
+        at = int(beat * rate)
+        signal[at:at + 900] += click[: signal[at:at + 900].size].astype(np.float32)
+    path = tmp_path / "clicks.wav"
+    sf.write(path, np.stack([signal, signal], axis=1), rate)  # stereo: the source mixes it down
+    plain = run_cli(str(path))
+    assert plain.returncode == 0, plain.stderr
+    times = np.asarray([float(line) for line in plain.stdout.split()])
+    late = times[times > 5.0]
+    assert len(late) >= 12
+    assert np.all(np.abs(late - np.round(late * 2.0) / 2.0) < 0.05)
+    as_json = run_cli("--json", str(path))
+    assert as_json.returncode == 0
+
+    first = json.loads(as_json.stdout.splitlines()[-1])
+    assert set(first) == {"time", "bpm", "confidence"}
+    assert abs(first["bpm"] - bpm) < 1.2
+
+def test_cli_rejects_bad_input_with_one_line(tmp_path: Path) -> None:
+    missing = run_cli(str(tmp_path / "nope.wav"))
+    garbage_path = tmp_path / "garbage.wav"
+    garbage_path.write_bytes(b"not audio at all")
+    garbage = run_cli(str(garbage_path))
+    for result in (missing, garbage):
+        assert result.returncode != 0
+        assert result.stdout == ""
+        lines = result.stderr.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith("error:")
