@@ -120,11 +120,12 @@ class FileSource:
         return self.frames / self.sample_rate
 
     def read(self, timeout: float | None = None) -> AudioBlock | None:
-        """The next block, or None once the file is exhausted (then `finished` is True)."""
+        """The next block; None if paced and not yet due within `timeout`, or once the file is
+        exhausted (then `finished` is True)."""
         if self.finished:
             return None
-        if self.realtime:
-            self._wait_for_block_time(timeout)
+        if self.realtime and not self._wait_for_block_time(timeout):
+            return None
         if self._decoded is not None:
             data = self._decoded[self._position:self._position + self.block_size]
         else:
@@ -144,17 +145,20 @@ class FileSource:
         except (sf.LibsndfileError, RuntimeError) as err:
             raise AudioInputError(f"cannot decode {self.path} at sample {self._position}: {err}") from None
 
-    def _wait_for_block_time(self, timeout: float | None) -> None:
+    def _wait_for_block_time(self, timeout: float | None) -> bool:
+        """Sleep until the next block is due (or `timeout` ends first); True once it is due."""
         now = time.monotonic()
         if self._started_at is None:
             self._started_at = now
         # A block is released once the music has "played" up to its end.
         due = self._started_at + (self._position + self.block_size) / self.sample_rate
         delay = due - now
-        if timeout is not None:
-            delay = min(delay, timeout)
+        if timeout is not None and delay > timeout:
+            time.sleep(max(timeout, 0.0))
+            return False
         if delay > 0:
             time.sleep(delay)
+        return True
 
     def close(self) -> None:
         self.finished = True

@@ -20,6 +20,11 @@ class BeatClock:
         self._pending: list = []
         self._latest = None
 
+    @property
+    def latest(self):
+        """The newest tracker state at or before the last frame boundary asked for (None at first)."""
+        return self._latest
+
     def process(self, states: list) -> None:
         self._pending.extend(states)
 

@@ -1,0 +1,365 @@
+"""Choreo: listens to music and dances to it, on screen and over OSC.
+
+`python app.py` with no arguments is the demo: it dances to the capture device if there is one,
+otherwise to a groove it synthesises; it shows a window when there is a display, otherwise it
+renders a video; it sends OSC to 127.0.0.1:9000 and prints a summary.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import sys
+import threading
+import time
+import tomllib
+from dataclasses import dataclass
+from importlib import metadata
+from pathlib import Path
+
+DEFAULT_OSC = "127.0.0.1:9000"
+DEMO_SECONDS = 40.0
+
+
+class UsageError(ValueError):
+    """A bad flag, config entry or input, reported as one line."""
+
+
+def version() -> str:
+    try:
+        return metadata.version("choreo")
+    except metadata.PackageNotFoundError:
+        return "0+unknown"
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from realtime.dance import DEFAULT_MODEL
+
+    p = argparse.ArgumentParser(
+        prog="choreo", description="Real-time choreographer: hears music, tracks the beat, dances a "
+        "3D skeleton on screen and over OSC.",
+        epilog="Every flag can also be set in a TOML file given with --config (keys as the long flag "
+        "names, with - or _). Flags on the command line win over the file.")
+    p.add_argument("--input", default=None, metavar="live|FILE|demo",
+                   help="'live' = the capture device; a path = replay that audio file; 'demo' = the "
+                   "built-in synthesised groove. Default: live if a capture device exists, else demo.")
+    p.add_argument("--device", default=None, metavar="NAME|INDEX",
+                   help="capture device by index or (part of its) name; see --list-devices")
+    p.add_argument("--list-devices", action="store_true", help="list capture devices and exit")
+    p.add_argument("--sample-rate", type=int, default=None, help="capture rate (default: the device's)")
+    p.add_argument("--model", type=Path, default=DEFAULT_MODEL, help="dance model .onnx (metadata beside it)")
+    p.add_argument("--style", default=None, metavar="NAME|BLEND",
+                   help="cha-cha, rumba, tango, waltz, or a blend like 'tango=0.7,waltz=0.3' (default: all)")
+    p.add_argument("--fps", type=int, default=25, help="model frames per second (default 25, the training rate)")
+    p.add_argument("--osc", action="append", default=None, metavar="HOST:PORT",
+                   help=f"send the pose feed here (repeatable; default {DEFAULT_OSC}; 'none' to disable)")
+    p.add_argument("--osc-schema", default="flat", choices=["flat", "joints", "osceleton"],
+                   help="OSC address layout (see README)")
+    p.add_argument("--osc-orientations", action="store_true", help="also send a quaternion per bone")
+    p.add_argument("--control-port", type=int, default=9001,
+                   help="UDP port of the OSC control listener (0 = off; default 9001)")
+    p.add_argument("--control-open", action="store_true",
+                   help="accept control from the network (default: 127.0.0.1 only)")
+    view = p.add_mutually_exclusive_group()
+    view.add_argument("--window", action="store_true", default=None, help="show the dancer in a window")
+    view.add_argument("--headless", action="store_true", default=None, help="no window")
+    p.add_argument("--fullscreen", action="store_true", help="start the window fullscreen (F toggles)")
+    p.add_argument("--record", type=Path, default=None, metavar="FILE.mp4",
+                   help="render the dance to a video (with the song, for file input)")
+    p.add_argument("--out", type=Path, default=None, metavar="DIR",
+                   help="write poses.npy, beats.txt and report.json there, as the show runs")
+    p.add_argument("--fast", action="store_true", help="file replay as fast as possible, not at real-time pace")
+    p.add_argument("--duration", type=float, default=None, metavar="SECONDS",
+                   help="stop after this much audio (default: the whole file; live runs until stopped)")
+    p.add_argument("--seed", type=int, default=0, help="dance seed (same seed + same audio = same dance)")
+    p.add_argument("--config", type=Path, default=None, metavar="FILE.toml", help="read flags from a TOML file")
+    p.add_argument("--version", action="version", version=f"choreo {version()}")
+    return p
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.config is not None:
+        parser.set_defaults(**load_config(args.config, parser))
+        args = parser.parse_args(argv)
+    return args
+
+
+def load_config(path: Path, parser: argparse.ArgumentParser) -> dict:
+    if not path.is_file():
+        raise UsageError(f"config file not found: {path}")
+    try:
+        table = tomllib.loads(path.read_text())
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as error:
+        raise UsageError(f"config file {path} is not valid TOML: {error}") from None
+    known = {a.dest: a for a in parser._actions if a.dest not in ("help", "version", "config")}
+    values = {}
+    for key, value in table.items():
+        dest = key.replace("-", "_")
+        if dest not in known:
+            raise UsageError(f"config file {path}: unknown setting {key!r}")
+        action = known[dest]
+        if dest in ("model", "record", "out"):
+            value = Path(value)
+        elif dest == "osc" and isinstance(value, str):
+            value = [value]
+        elif action.type is not None and not isinstance(value, bool):
+            try:
+                value = action.type(value)
+            except (TypeError, ValueError):
+                raise UsageError(f"config file {path}: {key} = {value!r} is not valid") from None
+        if action.choices is not None and value not in action.choices:
+            raise UsageError(f"config file {path}: {key} must be one of {', '.join(action.choices)}")
+        values[dest] = value
+    return values
+
+
+@dataclass
+class Show:
+    """The assembled show: the engine and its outputs, ready to run."""
+
+    engine: object
+    source: object
+    input_label: str
+    stage: object
+    recorder: object | None
+    feed: object | None
+    control: object | None
+    audio_path: Path | None
+
+
+def open_source(args: argparse.Namespace):
+    from realtime.audio import AudioInputError, FileSource, LiveSource, list_devices
+    from realtime.groove import demo_groove_wav
+
+    choice = args.input
+    if choice is None:
+        try:
+            choice = "live" if list_devices() else "demo"
+        except AudioInputError:
+            choice = "demo"
+    block = 1024
+    if choice == "live":
+        source = LiveSource(device=args.device, sample_rate=args.sample_rate)
+        return source, f"live: {source.device_name}", None
+    if choice == "demo":
+        seconds = args.duration or DEMO_SECONDS
+        source = FileSource(demo_groove_wav(44100, seconds, args.seed), block_size=block,
+                            realtime=not args.fast and not _offline(args))
+        return source, "demo groove (synthesised)", None
+    path = Path(choice)
+    source = FileSource(path, block_size=block, realtime=not args.fast and not _offline(args))
+    return source, f"file: {path}", path
+
+
+def _offline(args: argparse.Namespace) -> bool:
+    """A headless file render has no one watching in real time: run it as fast as it goes."""
+    return bool(args.headless) and args.record is not None and args.input not in (None, "live")
+
+
+def build_show(args: argparse.Namespace) -> Show:
+    from realtime.dance import DanceRuntime
+    from realtime.engine import Engine
+    from realtime.mel import MelConfig
+    from realtime.osc.control import ControlListener
+    from realtime.osc.sender import OscFeed
+    from realtime.outputs import OscSink, RecorderSink, StageSink
+    from realtime.recorder import ShowRecorder
+    from realtime.render.style import RenderStyle
+
+    if args.fps not in (25, 30, 60) and not 1 <= args.fps <= 240:
+        raise UsageError(f"--fps {args.fps} is out of range")
+    source, label, audio_path = open_source(args)
+    runtime = DanceRuntime(args.model, fps=args.fps, mel_config=MelConfig(source.sample_rate, args.fps),
+                           seed=args.seed)
+    stage = StageSink(args.fps, RenderStyle().pulse_decay_s)
+    sinks: list = [stage]
+    targets = [t for t in (args.osc or [DEFAULT_OSC]) if t.lower() != "none"]
+    feed = None
+    if targets:
+        feed = OscFeed(targets, schema=args.osc_schema, orientations=args.osc_orientations)
+        sinks.append(OscSink(feed, runtime.styles))
+    recorder = None
+    if args.out is not None:
+        recorder = ShowRecorder(args.out)
+        sinks.append(RecorderSink(recorder))
+    control = None
+    if args.control_port:
+        control = ControlListener(port=args.control_port, open_to_network=args.control_open)
+    engine = Engine(source, runtime, fps=args.fps, style=args.style, control=control, sinks=sinks)
+    return Show(engine, source, label, stage, recorder, feed, control, audio_path)
+
+
+def report(show: Show, args: argparse.Namespace, wall_s: float) -> dict:
+    stats = show.engine.stats
+    audio_s = getattr(show.source, "position", None)
+    health = show.source.health.as_dict()
+    seconds = stats.frames / args.fps
+    out = {
+        "version": version(), "input": show.input_label, "model": str(args.model),
+        "style": show.engine.state.blend, "fps": args.fps, "frames": stats.frames,
+        "danced_seconds": round(seconds, 2), "beats": stats.beats,
+        "tempo_bpm": round(stats.last_bpm, 1), "idle_frames": stats.idle_frames,
+        "deadline_misses": stats.deadline_misses, "resets": stats.resets,
+        "sink_errors": stats.sink_errors, "wall_seconds": round(wall_s, 2),
+        "realtime_factor": round(seconds / wall_s, 1) if wall_s > 0 else None,
+        "input_health": health, "model_recoveries": show.engine.runtime.recoveries,
+        **stats.cost_summary(),
+        # Audio-to-output latency inside Choreo: waiting for the frame's last sample is at most one
+        # frame; processing adds the frame cost. Measured end to end by `python -m realtime.bench`.
+        "latency_ms_bound": round(1000 / args.fps + stats.cost_summary()["frame_cost_us_p99"] / 1000, 1),
+    }
+    if audio_s is not None:
+        out["captured_samples"] = audio_s
+    if show.feed is not None:
+        out["osc"] = [{**vars(s), "address": f"{s.address[0]}:{s.address[1]}"} for s in show.feed.stats]
+    if show.control is not None:
+        out["control"] = vars(show.control.stats)
+    return json.loads(json.dumps(out, default=str))
+
+
+def run_show(show: Show, args: argparse.Namespace) -> dict:
+    from realtime.render.window import ShowWindow, WindowError
+
+    stop_signals = {signal.SIGINT: signal.getsignal(signal.SIGINT),
+                    signal.SIGTERM: signal.getsignal(signal.SIGTERM)}
+    for sig in stop_signals:
+        signal.signal(sig, lambda *_: show.engine.stop())
+    limit = args.duration
+    if limit is not None and args.input == "live":
+        threading.Timer(limit, show.engine.stop).start()
+    want_window = args.window or (args.window is None and not args.headless and os.environ.get("DISPLAY"))
+    window = None
+    if want_window:
+        try:
+            window = ShowWindow(fullscreen=args.fullscreen, title="Choreo")
+        except WindowError as error:
+            if args.window:
+                raise UsageError(str(error)) from None
+            print(f"choreo: no window ({error}); running headless", file=sys.stderr)
+    started = time.monotonic()
+    flusher = threading.Thread(target=_flush_periodically, args=(show, args, started), daemon=True)
+    flusher.start()
+    try:
+        if window is None:
+            show.engine.run()
+        else:
+            _run_with_window(show, window)
+    finally:
+        show.engine.stop()
+        flusher.join()
+        for sig, handler in stop_signals.items():
+            signal.signal(sig, handler)
+    result = report(show, args, time.monotonic() - started)
+    if show.recorder is not None:
+        show.recorder.close(result)
+    return result
+
+
+def _flush_periodically(show: Show, args: argparse.Namespace, started: float) -> None:
+    """Keeps report.json current during a long show (poses/beats flush themselves)."""
+    while show.recorder is not None and not show.engine._stop.wait(1.0):
+        try:
+            show.recorder.write_report(report(show, args, time.monotonic() - started))
+        except (OSError, ValueError, RuntimeError):
+            pass
+
+
+def _run_with_window(show: Show, window) -> None:
+    """Engine on its own thread; GL stays on the main thread, drawing at the display rate."""
+    from realtime.render import DanceScene, SkeletonRenderer
+
+    engine_thread = threading.Thread(target=show.engine.run, name="choreo-engine", daemon=True)
+    engine_thread.start()
+    stage = show.stage
+    scene = DanceScene(SkeletonRenderer(window.ctx), stage.timeline, stage.pulse)
+    delay = 1.0 / show.engine.fps  # draw one model frame behind, so there is a next frame to blend to
+
+    def draw(size: tuple[int, int]) -> None:
+        if not engine_thread.is_alive():
+            window.request_close()
+        with stage.lock:
+            scene.draw(_clock_seconds(show) - delay, size)
+
+    try:
+        window.run(draw)
+    finally:
+        show.engine.stop()
+        engine_thread.join(5)
+        window.close()
+
+
+def _clock_seconds(show: Show) -> float:
+    """The render clock: the audio sample clock where there is one (live), else the newest frame."""
+    position = getattr(show.source, "position", None)
+    if position is not None:
+        return position / show.source.sample_rate
+    return show.stage.latest_time
+
+
+def record_video(show: Show, args: argparse.Namespace) -> None:
+    import numpy as np
+
+    from realtime.render import render_poses
+
+    if not show.stage.all_poses:
+        return
+    render_poses(np.stack(show.stage.all_poses), fps=args.fps, pose_fps=args.fps,
+                 beats=show.stage.beat_times, audio=show.audio_path, out=args.record,
+                 progress=sys.stderr.isatty())
+
+
+def summary(result: dict, args: argparse.Namespace) -> str:
+    lines = [f"choreo {result['version']}: {result['input']}",
+             f"  danced {result['frames']} frames ({result['danced_seconds']} s at {args.fps} fps), "
+             f"{result['beats']} beats, tempo {result['tempo_bpm']} BPM",
+             f"  frame cost median {result['frame_cost_us_median']} us, p99 {result['frame_cost_us_p99']} us; "
+             f"deadline misses {result['deadline_misses']}; latency <= {result['latency_ms_bound']} ms "
+             f"(one frame + processing)",
+             f"  input: {result['input_health']['xruns']} xruns, {result['input_health']['dropouts']} dropouts, "
+             f"{result['input_health']['nonfinite_samples']} non-finite samples"]
+    if "osc" in result:
+        for target in result["osc"]:
+            lines.append(f"  OSC {target['address']}: {target['packets']} packets, "
+                         f"{target['refused']} refused, {target['errors']} errors")
+    if args.record is not None:
+        lines.append(f"  video: {args.record}")
+    if args.out is not None:
+        lines.append(f"  files: {args.out}/poses.npy, beats.txt, report.json")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    from realtime.audio import AudioInputError, list_devices
+    from realtime.dance import DanceModelError
+
+    try:
+        args = parse_args(argv)
+        if args.list_devices:
+            for device in list_devices():
+                print(f"{device['index']:3d}  {device['name']}  ({device['hostapi']}, "
+                      f"{device['input_channels']} ch, {device['default_samplerate']:.0f} Hz)")
+            return 0
+        bare = not (sys.argv[1:] if argv is None else argv)
+        if bare and not os.environ.get("DISPLAY"):
+            # The bare demo with no display to show it on renders a video instead.
+            args.headless, args.record = True, Path("choreo-demo.mp4")
+        show = build_show(args)
+        result = run_show(show, args)
+        if args.record is not None:
+            record_video(show, args)
+        print(summary(result, args))
+        return 0
+    except (UsageError, AudioInputError, DanceModelError, OSError) as error:
+        print(f"choreo: error: {error}", file=sys.stderr)
+        return 2
+    except ValueError as error:  # bad style blend, OSC target, ...
+        print(f"choreo: error: {error}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,200 @@
+"""The show engine: audio blocks in, one dancing frame per video frame out, on the audio sample clock.
+
+source -> StreamingMel + BeatTracker -> BeatClock -> DanceRuntime -> sinks (OSC feed, recorder,
+renderer timeline). Live capture and file replay (paced or as fast as possible) run this same
+object; only the source differs. When the capture device vanishes the engine keeps dancing an idle
+groove on wall time (silent features, the last tempo free-running) until the device returns.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from realtime.audio import AudioBlock, FileSource, LiveSource
+from realtime.beats.tracker import BeatTracker
+from realtime.dance import BeatClock, BeatPhase, DanceRuntime, parse_style
+from realtime.mel import MelConfig, StreamingMel
+from realtime.osc.control import ControlListener, ControlState
+
+
+@dataclass(frozen=True)
+class ShowFrame:
+    """Everything the outputs need about one video frame."""
+
+    index: int
+    time: float  # seconds on the sample clock at which this frame plays (index / fps)
+    pose: np.ndarray  # float32 [21, 3], metres, y up, skeleton.json order
+    beat_index: int | None  # running beat number if a beat fired during this frame
+    bpm: float
+    confidence: float
+    phase: float
+    style: str
+    style_weights: tuple[float, ...]
+    energy: float
+    idle: bool  # danced without audio (device lost)
+
+
+class FrameSink(Protocol):
+    def process(self, frame: ShowFrame) -> None: ...
+
+
+@dataclass
+class EngineStats:
+    """Timing and health of the show; the report and the summary read these."""
+
+    frames: int = 0
+    beats: int = 0
+    idle_frames: int = 0
+    deadline_misses: int = 0
+    resets: int = 0
+    frame_costs_us: list[float] = field(default_factory=list)
+    last_bpm: float = 0.0
+    sink_errors: int = 0
+
+    def cost_summary(self) -> dict:
+        costs = np.asarray(self.frame_costs_us[-100_000:] or [0.0])
+        return {"frame_cost_us_median": round(float(np.median(costs)), 1),
+                "frame_cost_us_p99": round(float(np.percentile(costs, 99)), 1),
+                "frame_cost_us_max": round(float(costs.max()), 1)}
+
+
+class Engine:
+    """Drives one show. `run()` loops until the source ends or `stop()`; `process_block` is the unit."""
+
+    def __init__(self, source: FileSource | LiveSource, runtime: DanceRuntime, *, fps: int = 25,
+                 style: str | dict | None = None, control: ControlListener | None = None,
+                 sinks: list[FrameSink] | None = None) -> None:
+        self.source = source
+        self.runtime = runtime
+        self.fps = fps
+        self.sample_rate = source.sample_rate
+        self.mel_config = MelConfig(self.sample_rate, fps)
+        self.mel = StreamingMel(self.mel_config)
+        self.tracker = BeatTracker(self.sample_rate)
+        self.beat_clock = BeatClock(self.sample_rate)
+        self.control = control
+        self.state = ControlState()
+        initial = parse_style(style, runtime.styles)
+        self.state.weights = {name: float(w) for name, w in zip(runtime.styles, initial)}
+        self._seen_resets = 0
+        self.sinks = list(sinks or [])
+        self.stats = EngineStats()
+        self._stop = threading.Event()
+        self._silent_mel = np.full(self.mel_config.n_mels, np.log(self.mel_config.log_floor), np.float32)
+        self._origin = 0  # sample-clock position that the analysis stages count from
+        self._frame_base = 0  # output frame index of the analysis stages' frame 0
+        self._expected_start: int | None = None
+        self._needs_rebase = False
+        self._cost_since_frame = 0.0
+        self._last_bpm = 120.0
+        self._idle_phase = 0.0
+        self._held_pose: np.ndarray | None = None
+
+    # -- the loop --------------------------------------------------------------------------------
+    def stop(self) -> None:
+        self._stop.set()
+
+    def run(self) -> EngineStats:
+        period = 1.0 / self.fps
+        idle_since: float | None = None
+        while not self._stop.is_set():
+            block = self.source.read(timeout=period)
+            if block is not None:
+                idle_since = None
+                self.process_block(block)
+                continue
+            if self.source.finished:
+                break
+            # No audio for a frame period: live device stalled or gone. Keep dancing on wall time.
+            now = time.monotonic()
+            if idle_since is None:
+                idle_since = now
+            elif now - idle_since >= period:
+                idle_since += period
+                self._emit_idle_frame()
+        return self.stats
+
+    # -- one block -------------------------------------------------------------------------------
+    def process_block(self, block: AudioBlock) -> None:
+        began = time.perf_counter()
+        jumped = self._expected_start is not None and block.start != self._expected_start
+        if jumped or self._needs_rebase:
+            self._rebase(block.start)  # the device came back: restart the analysis there
+        self._expected_start = block.end
+        frames = self.mel.process(block.samples)
+        self.beat_clock.process(self.tracker.process(block.samples, block.start))
+        first = self.mel.frames_emitted - len(frames)
+        for offset, mel_frame in enumerate(frames):
+            k = first + offset
+            boundary = self._origin + self.mel_config.boundary(k)
+            beat = self.beat_clock.frame(boundary)
+            self._emit(self._frame_base + k, mel_frame, beat, idle=False, began=began)
+            began = time.perf_counter()
+        self._cost_since_frame += time.perf_counter() - began
+
+    def _rebase(self, start: int) -> None:
+        self._needs_rebase = False
+        self._frame_base = self.stats.frames
+        self._origin = start
+        self._expected_start = start
+        self.mel.reset()
+        self.tracker.reset()
+        self.beat_clock.reset()
+
+    def _emit_idle_frame(self) -> None:
+        began = time.perf_counter()
+        period_s = 60.0 / self._last_bpm
+        self._idle_phase += 1.0 / (self.fps * period_s)
+        fired = self._idle_phase >= 1.0
+        self._idle_phase %= 1.0
+        beat = BeatPhase(fired, self._idle_phase, period_s)
+        self._emit(self.stats.frames, self._silent_mel, beat, idle=True, began=began)
+        self._needs_rebase = True  # whatever audio comes next starts a new analysis origin
+
+    def _emit(self, index: int, mel_frame: np.ndarray, beat: BeatPhase, idle: bool, began: float) -> None:
+        self._apply_control()
+        weights = np.array([self.state.blend[name] for name in self.runtime.styles], np.float32)
+        pose = self.runtime.step(mel_frame, beat, weights)
+        if self.state.hold and self._held_pose is not None:
+            pose = self._held_pose
+        self._held_pose = pose
+        tracker_state = self.beat_clock.latest
+        bpm = float(tracker_state.bpm) if tracker_state is not None and not idle else self._last_bpm
+        confidence = float(tracker_state.confidence) if tracker_state is not None and not idle else 0.0
+        if bpm > 0 and not idle:
+            self._last_bpm = bpm
+        beat_index = None
+        if beat.fired:
+            self.stats.beats += 1
+            beat_index = self.stats.beats
+        frame = ShowFrame(index=index, time=index / self.fps, pose=pose, beat_index=beat_index,
+                          bpm=bpm, confidence=confidence, phase=float(beat.phase),
+                          style=self.state.style, style_weights=tuple(float(w) for w in weights),
+                          energy=self.state.energy, idle=idle)
+        for sink in self.sinks:
+            try:
+                sink.process(frame)
+            except Exception:  # noqa: BLE001 - one broken output must not stop the show
+                self.stats.sink_errors += 1
+        cost = time.perf_counter() - began + self._cost_since_frame
+        self._cost_since_frame = 0.0
+        self.stats.frames += 1
+        self.stats.idle_frames += idle
+        self.stats.last_bpm = bpm
+        self.stats.frame_costs_us.append(cost * 1e6)
+        if cost > 1.0 / self.fps:
+            self.stats.deadline_misses += 1
+
+    def _apply_control(self) -> None:
+        if self.control is None:
+            return
+        self.state.update(self.control.poll())
+        if self.state.resets != self._seen_resets:
+            self._seen_resets = self.state.resets
+            self.runtime.reset(seed=self.state.seed)
+            self.stats.resets += 1

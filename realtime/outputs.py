@@ -1,0 +1,65 @@
+"""Frame sinks: where each ShowFrame goes (OSC feed, --out files, the renderer's timeline)."""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+
+from realtime.engine import ShowFrame
+from realtime.osc.schema import STYLES, BeatEvent, FeedFrame
+from realtime.osc.sender import OscFeed
+from realtime.recorder import ShowRecorder
+from realtime.render.timeline import BeatPulse, PoseTimeline
+
+
+class OscSink:
+    """Publishes every frame on the OSC feed (all targets, chosen schema)."""
+
+    def __init__(self, feed: OscFeed, model_styles: list[str]) -> None:
+        self.feed = feed
+        self._order = [model_styles.index(name) if name in model_styles else None for name in STYLES]
+
+    def process(self, frame: ShowFrame) -> None:
+        weights = tuple(0.0 if i is None else frame.style_weights[i] for i in self._order)
+        beat = None
+        if frame.beat_index is not None:
+            beat = BeatEvent(frame.beat_index, frame.bpm, frame.confidence)
+        self.feed.process(FeedFrame(index=frame.index, time=frame.time, pose=frame.pose, beat=beat,
+                                    phase=frame.phase, tempo=frame.bpm, style=frame.style,
+                                    style_weights=weights))
+
+
+class RecorderSink:
+    """Writes poses.npy / beats.txt as frames arrive (see ShowRecorder)."""
+
+    def __init__(self, recorder: ShowRecorder) -> None:
+        self.recorder = recorder
+
+    def process(self, frame: ShowFrame) -> None:
+        self.recorder.process(frame.pose, frame.time if frame.beat_index is not None else None)
+
+
+class StageSink:
+    """What the renderer reads: the pose timeline and beat pulse, shared with the GL thread.
+
+    The engine thread pushes; the GL thread asks for the pose at its render time. A lock keeps the
+    two consistent; both sides hold it only for a list insert or an interpolation.
+    """
+
+    def __init__(self, fps: int, pulse_decay_s: float) -> None:
+        self.timeline = PoseTimeline(fps=fps, capacity=4 * fps)
+        self.pulse = BeatPulse(pulse_decay_s)
+        self.lock = threading.Lock()
+        self.latest_time = 0.0
+        self.all_poses: list[np.ndarray] = []
+        self.beat_times: list[float] = []
+
+    def process(self, frame: ShowFrame) -> None:
+        with self.lock:
+            self.timeline.push(frame.index, frame.pose)
+            if frame.beat_index is not None:
+                self.pulse.on_beat(frame.time)
+                self.beat_times.append(frame.time)
+            self.latest_time = frame.time
+        self.all_poses.append(frame.pose)
