@@ -11,6 +11,7 @@ uniform float u_glow_px;
 uniform float u_glow_strength;
 uniform float u_edge_shade;   // brightness at the rim of the tube (1 = flat)
 uniform float u_flash;        // 0..1 beat flash towards white
+uniform float u_opacity;      // 1 for the dancer, less for its reflection in the floor
 
 out vec4 frag_color;
 
@@ -28,5 +29,5 @@ void main() {
     float halo = 1.0 - clamp((dist - v_radius_px) / max(u_glow_px, 1e-3), 0.0, 1.0);
     vec3 glow = v_color * (u_glow_strength * halo * halo);
 
-    frag_color = vec4(core * coverage + glow * (1.0 - coverage), coverage);
+    frag_color = vec4(core * coverage + glow * (1.0 - coverage), coverage) * u_opacity;
 }

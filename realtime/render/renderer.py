@@ -149,18 +149,6 @@ class SkeletonRenderer:
         if pose is None:
             return
 
-        pose = np.asarray(pose, dtype=np.float32)
-        starts, ends = pose[self._starts], pose[self._ends]
-        midpoints = np.concatenate([(starts + ends) * 0.5, np.ones((len(starts), 1), np.float32)], axis=1)
-        depth = midpoints @ camera.view()[2]
-        back_to_front = np.argsort(depth)
-        instances = self._instances
-        instances[:, 0:3] = starts[back_to_front]
-        instances[:, 3:6] = ends[back_to_front]
-        instances[:, 6] = self._radius[back_to_front]
-        instances[:, 7:10] = self._color[back_to_front]
-        self._instance_buffer.write(instances.tobytes())
-
         scale = height / 720.0
         limb = self._limb
         limb["u_view_proj"].write(_matrix_bytes(view_proj))
@@ -170,8 +158,26 @@ class SkeletonRenderer:
         limb["u_flash"].value = self.style.pulse_flash * pulse
         ctx.enable(moderngl.BLEND)
         ctx.blend_func = moderngl.ONE, moderngl.ONE_MINUS_SRC_ALPHA
-        self._limb_vao.render(moderngl.TRIANGLE_STRIP, vertices=4, instances=len(instances))
+        pose = np.asarray(pose, dtype=np.float32)
+        if self.style.reflection > 0:
+            self._draw_limbs(pose * np.array([1.0, -1.0, 1.0], np.float32), camera, self.style.reflection)
+        self._draw_limbs(pose, camera, 1.0)
         ctx.disable(moderngl.BLEND)
+
+    def _draw_limbs(self, pose: np.ndarray, camera: Camera, opacity: float) -> None:
+        """All limbs and joints of one pose as instanced capsules, far ones first (no depth buffer:
+        the anti-aliased edges and halos blend correctly only in back-to-front order)."""
+        starts, ends = pose[self._starts], pose[self._ends]
+        midpoints = np.concatenate([(starts + ends) * 0.5, np.ones((len(starts), 1), np.float32)], axis=1)
+        back_to_front = np.argsort(midpoints @ camera.view()[2])
+        instances = self._instances
+        instances[:, 0:3] = starts[back_to_front]
+        instances[:, 3:6] = ends[back_to_front]
+        instances[:, 6] = self._radius[back_to_front]
+        instances[:, 7:10] = self._color[back_to_front]
+        self._instance_buffer.write(instances.tobytes())
+        self._limb["u_opacity"].value = opacity
+        self._limb_vao.render(moderngl.TRIANGLE_STRIP, vertices=4, instances=len(instances))
 
     def release(self) -> None:
         for resource in (self._limb_vao, self._floor_vao, self._sky_vao, self._instance_buffer,

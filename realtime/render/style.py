@@ -26,6 +26,7 @@ class RenderStyle:
     edge_shade: float = 0.45                        # tube rim brightness relative to its centre
     glow_px: float = 10.0                           # halo width at rest, pixels at 720 lines
     glow_strength: float = 0.35
+    reflection: float = 0.18                        # opacity of the dancer's mirror image in the floor
     grid_cell: float = 0.5                          # metres
     grid_major: int = 4                             # cells per major line
     grid_line_px: float = 1.2
@@ -41,5 +42,7 @@ class RenderStyle:
                      "grid_line_px", "grid_radius", "fog_distance", "pulse_decay_s", "ring_speed"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"RenderStyle.{name} must be > 0, got {getattr(self, name)!r}")
+        if not 0.0 <= self.reflection <= 1.0:
+            raise ValueError(f"RenderStyle.reflection must be in 0..1, got {self.reflection!r}")
         if self.grid_major < 1:
             raise ValueError(f"RenderStyle.grid_major must be >= 1, got {self.grid_major!r}")
