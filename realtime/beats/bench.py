@@ -9,59 +9,68 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from pathlib import Path
 
 import numpy as np
+import soundfile as sf
 
+from realtime.audio import FileSource
 from realtime.beats.evaluate import shared_root
 from realtime.beats.tracker import BeatTracker
 
 VIDEO_FPS = 25
 
 
-def _music(sample_rate: int, seconds: float) -> tuple[np.ndarray, str]:
-    """A beats-dev clip when the shared data is here, else a synthetic drum loop at 120 BPM."""
+def _music(seconds: float) -> tuple[np.ndarray, int, Path | None]:
+    """A beats-dev clip when the shared data is here, else a synthetic 120 BPM click loop at 44.1 kHz."""
     clips = sorted((shared_root() / "data" / "beats-dev").glob("*.flac"))
     if clips:
-        import soundfile as sf
-
         audio, rate = sf.read(str(clips[0]), dtype="float32", always_2d=True, frames=int(seconds * 44100))
-        if rate == sample_rate:
-            return audio.mean(axis=1).astype(np.float32), clips[0].name
+        return audio.mean(axis=1).astype(np.float32), rate, clips[0]
+    rate = 44100
     rng = np.random.default_rng(0)
-    signal = 0.01 * rng.standard_normal(int(seconds * sample_rate)).astype(np.float32)
-    for beat in np.arange(0.0, seconds, 0.5):
-        at = int(beat * sample_rate)
-        signal[at:at + 2000] += np.exp(-np.arange(len(signal[at:at + 2000])) / 300.0).astype(np.float32) * 0.5
-    return signal, "synthetic 120 BPM clicks"
+    signal = 0.01 * rng.standard_normal(int(seconds * rate)).astype(np.float32)
+    decay = np.exp(-np.arange(2000) / 300.0).astype(np.float32)
+    for beat in np.arange(0.0, seconds - 0.1, 0.5):
+        at = int(beat * rate)
+        signal[at:at + 2000] += 0.5 * decay * rng.standard_normal(2000).astype(np.float32)
+    return signal, rate, None
 
 
 def run(quick: bool) -> dict:
-    """Time every hop of the tracker on ~10 s (quick) or ~40 s of music at 44.1 kHz, 1024-sample blocks."""
-    sample_rate = 44100
-    audio, name = _music(sample_rate, 10.0 if quick else 40.0)
-    tracker = BeatTracker(sample_rate)
-    block = 1024
-    per_block: list[float] = []
-    hops_per_block: list[int] = []
-    started = time.perf_counter()
-    for start in range(0, audio.size - block + 1, block):
+    """Per-hop cost on ~10 s (quick) or 40 s of music, one hop per call; real-time factor of a whole file."""
+    audio, rate, path = _music(10.0 if quick else 40.0)
+    tracker = BeatTracker(rate)
+    hop = tracker.hop
+    costs = np.empty(audio.size // hop)
+    for index in range(costs.size):
+        start = index * hop
         t0 = time.perf_counter_ns()
-        states = tracker.process(audio[start:start + block], start)
-        per_block.append((time.perf_counter_ns() - t0) / 1000.0)
-        hops_per_block.append(len(states))
-    elapsed = time.perf_counter() - started
-    # cost per hop: blocks holding exactly one hop time one hop each (blocks of 1024 = 2 hops of 512 here)
-    per_hop = np.asarray(per_block) / np.maximum(np.asarray(hops_per_block), 1)
-    hop_us_median = float(np.median(per_hop))
-    hops_per_video_frame = sample_rate / VIDEO_FPS / tracker.hop
+        tracker.process(audio[start:start + hop], start)
+        costs[index] = (time.perf_counter_ns() - t0) / 1000.0
+    # real-time factor: the file read block by block through FileSource, as ``python -m realtime.beats`` does
+    tracker = BeatTracker(rate)
+    t0 = time.perf_counter()
+    if path is not None:
+        with FileSource(path, block_size=1024, realtime=False) as source:
+            while (block := source.read()) is not None:
+                tracker.process(block.samples, block.start)
+        seconds = source.frames / rate
+    else:
+        for start in range(0, audio.size, 1024):
+            tracker.process(audio[start:start + 1024], start)
+        seconds = audio.size / rate
+    elapsed = time.perf_counter() - t0
+    hops_per_video_frame = rate / VIDEO_FPS / hop
     return {
-        "beats_input": name,
-        "beats_sample_rate": sample_rate,
-        "beats_hop": tracker.hop,
-        "beats_hop_us_median": round(hop_us_median, 2),
-        "beats_hop_us_p99": round(float(np.percentile(per_hop, 99)), 2),
-        "beats_us_per_video_frame": round(hop_us_median * hops_per_video_frame, 2),
-        "beats_realtime_factor": round((audio.size / sample_rate) / elapsed, 1),
+        "beats_input": path.name if path else "synthetic 120 BPM clicks",
+        "beats_sample_rate": rate,
+        "beats_hop": hop,
+        "beats_hop_us_median": round(float(np.median(costs)), 2),
+        "beats_hop_us_p99": round(float(np.percentile(costs, 99)), 2),
+        "beats_us_per_video_frame_median": round(float(np.median(costs)) * hops_per_video_frame, 2),
+        "beats_us_per_video_frame_mean": round(float(costs.mean()) * hops_per_video_frame, 2),
+        "beats_realtime_factor": round(seconds / elapsed, 1),
     }
 
 

@@ -16,6 +16,7 @@ Stages (each with ``process``/``reset``, usable on a live stream or a file alike
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import aubio
@@ -106,6 +107,8 @@ class TempoEstimator:
         self._history = np.zeros(2 * size)  # written twice so the last ``size`` values are one slice
         self._acf = np.zeros(size)
         self._product = np.zeros(size)
+        self._lag_index = np.arange(size)
+        self._settled = int(10 * memory_s * frame_rate) + size  # past this, every lag's weight is ~1
         self.reset()
 
     def push(self, value: float) -> None:
@@ -127,8 +130,10 @@ class TempoEstimator:
         # divide by the (forgetting-weighted) number of products each lag has summed so far, so that
         # long lags are not under-counted while the stream is young (that biases towards fast tempi)
         # (lags with under a second of products are left unnormalised: too few to trust)
-        young = np.maximum(self._pushed - np.arange(self._acf.size), self.frame_rate)
-        acf = self._acf / (1.0 - self._decay ** young)
+        acf = self._acf
+        if self._pushed < self._settled:
+            young = np.maximum(self._pushed - self._lag_index, self.frame_rate)
+            acf = acf / (1.0 - self._decay ** young)
         comb = (np.maximum(acf[self._tooth_lags], 0.0) * self._tooth_weights).sum(axis=1)
         score = comb * self._prior
         best = int(np.argmax(score))
@@ -248,7 +253,7 @@ class BeatTracker:
     def _step(self, hop_samples: np.ndarray) -> BeatState:
         now = self._clock
         power = float(np.dot(hop_samples, hop_samples)) / self.hop
-        if not np.isfinite(power):  # NaN/inf from a broken source: treat as silence, keep going
+        if not math.isfinite(power):  # NaN/inf from a broken source: treat as silence, keep going
             hop_samples[:] = 0.0
             power = 0.0
         self._power = self._power_decay * self._power + (1.0 - self._power_decay) * power
