@@ -7,14 +7,20 @@ everything downstream runs identically live and on a file.
 
 from __future__ import annotations
 
-import threading
+import json
+import os
+import subprocess
+import sys
 import time
 from dataclasses import dataclass, field
+from multiprocessing import shared_memory
 from pathlib import Path
 from typing import BinaryIO
 
 import numpy as np
 import soundfile as sf
+
+from realtime.capture import CHANNELS, FAILED, FLAGS, RATE, RUNNING, STARTING, STATE, SampleRing
 
 
 class AudioInputError(RuntimeError):
@@ -172,236 +178,178 @@ class FileSource:
 
 
 def list_devices() -> list[dict]:
-    """Every capture device PortAudio sees: index, name, host API, channels, default rate."""
-    sd = _sounddevice()
-    apis = sd.query_hostapis()
-    return [
-        {"index": i, "name": d["name"], "hostapi": apis[d["hostapi"]]["name"],
-         "input_channels": d["max_input_channels"], "default_samplerate": d["default_samplerate"]}
-        for i, d in enumerate(sd.query_devices()) if d["max_input_channels"] > 0
-    ]
+    """Every capture device PortAudio sees: index, name, host API, channels, default rate.
 
-
-def _sounddevice():
-    try:
-        import sounddevice
-    except OSError as err:  # PortAudio missing
-        raise AudioInputError(f"live audio unavailable: {err} (apt-get install libportaudio2)") from None
-    return sounddevice
-
-
-def rescan_devices() -> None:
-    """Make PortAudio enumerate devices again (a JACK server or USB card may have come or gone)."""
-    sd = _sounddevice()
-    sd._terminate()
-    sd._initialize()
-
-
-def resolve_device(device: int | str | None) -> int:
-    """Map a device index, an exact or partial name, or None (default) to a capture device index."""
-    devices = list_devices()
-    if not devices:
-        raise AudioInputError("no audio capture device found")
-    if device is None:
-        default = _sounddevice().default.device[0]
-        if default is not None and default >= 0 and any(d["index"] == default for d in devices):
-            return int(default)
-        return devices[0]["index"]
-    if isinstance(device, int) or str(device).isdigit():
-        index = int(device)
-        if any(d["index"] == index for d in devices):
-            return index
-        raise AudioInputError(f"no capture device with index {index} (see --list-devices)")
-    exact = [d for d in devices if d["name"] == device]
-    partial = [d for d in devices if str(device).lower() in d["name"].lower()]
-    matches = exact or partial
-    if len(matches) == 1 or exact:
-        return matches[0]["index"]
-    if not matches:
-        raise AudioInputError(f"no capture device named {device!r} (see --list-devices)")
-    names = ", ".join(repr(d["name"]) for d in matches)
-    raise AudioInputError(f"capture device name {device!r} is ambiguous: {names}")
-
-
-class SampleRing:
-    """Single-producer single-consumer ring of mono samples, preallocated.
-
-    The audio callback writes with `push` (copies into preallocated memory, never blocks, never
-    allocates arrays); the analysis thread drains with `pop`. When the reader falls behind by more
-    than the capacity, the oldest audio is dropped and counted: the sample clock still advances.
+    Asked in a short-lived capture process (see realtime/capture.py for why not in this one).
     """
+    done = subprocess.run([sys.executable, "-m", "realtime.capture", "--list"], capture_output=True,
+                          text=True, timeout=30, env=_capture_env())
+    if done.returncode != 0:
+        raise AudioInputError(_last_line(done.stderr) or "cannot list audio devices")
+    return json.loads(done.stdout)
 
-    def __init__(self, capacity: int) -> None:
-        self._data = np.zeros(capacity, dtype=np.float32)
-        self.capacity = capacity
-        self.written = 0  # total samples ever pushed: the sample clock of the producer
-        self.read_pos = 0
 
-    def push(self, mono: np.ndarray) -> None:
-        n = mono.size
-        if n > self.capacity:
-            mono = mono[-self.capacity:]
-            self.written += n - self.capacity
-            n = self.capacity
-        at = self.written % self.capacity
-        first = min(n, self.capacity - at)
-        self._data[at:at + first] = mono[:first]
-        if first < n:
-            self._data[:n - first] = mono[first:]
-        self.written += n
+def _capture_env() -> dict[str, str]:
+    # Never let libjack autostart a server (it would try a real sound card and hang for seconds).
+    return {**os.environ, "JACK_NO_START_SERVER": "1"}
 
-    def pop(self, max_samples: int) -> tuple[int, np.ndarray, int]:
-        """(start on the sample clock, samples, how many were lost to overrun) since the last pop."""
-        written = self.written
-        lost = max(0, written - self.read_pos - self.capacity)
-        start = self.read_pos + lost
-        n = min(written - start, max_samples)
-        at = start % self.capacity
-        first = min(n, self.capacity - at)
-        out = np.empty(n, dtype=np.float32)
-        out[:first] = self._data[at:at + first]
-        out[first:] = self._data[:n - first]
-        self.read_pos = start + n
-        return start, out, lost
+
+def _last_line(text: str) -> str:
+    lines = [line.strip() for line in text.splitlines() if line.strip()]
+    return lines[-1] if lines else ""
 
 
 class LiveSource:
-    """Captures a sound card through sounddevice's InputStream.
+    """Captures a sound card; the stream callback runs in a capture process (realtime/capture.py).
 
-    The callback only mixes to mono into a preallocated scratch buffer and pushes into a
-    `SampleRing`. `read` runs on the analysis thread: it pops what arrived, stamps it with its
-    sample-clock position, sanitises it, and reports stalls. When the device disappears the source
-    reopens it by itself, keeping the sample clock monotonic (the gap is counted as a dropout).
+    The callback only mixes to mono and pushes into a shared-memory `SampleRing`. `read` runs on
+    the analysis thread: it pops what arrived, stamps it with its sample-clock position, sanitises
+    it, and watches the capture process. When the device disappears (no samples for
+    STALL_SECONDS, or the process ends) the source kills the capture process, counts a dropout,
+    and starts a new one every RETRY_SECONDS until the device is back; the sample clock stays
+    monotonic across the gap (advanced by the wall time it lasted).
     """
 
     STALL_SECONDS = 0.5
     RETRY_SECONDS = 1.0
+    START_TIMEOUT = 15.0
 
     def __init__(self, device: int | str | None = None, sample_rate: int | None = None,
                  block_size: int = 256, channels: int = 1, buffer_seconds: float = 2.0) -> None:
-        self._device_request = device
-        self.device_index = resolve_device(device)
-        info = _sounddevice().query_devices(self.device_index)
-        self.device_name = str(info["name"])
-        self.sample_rate = int(sample_rate or info["default_samplerate"])
-        self.channels = max(1, min(channels, int(info["max_input_channels"])))
+        self._device_request = None if device is None else str(device)
         self.block_size = block_size
+        self.channels = channels
+        self.sample_rate = int(sample_rate or 0)
         self.health = InputHealth()
-        self._ring = SampleRing(int(buffer_seconds * self.sample_rate))
-        self._scratch = np.zeros(max(block_size, 1) * 16, dtype=np.float32)
-        self._status_flags = 0
-        self._clock_offset = 0  # added to the ring's clock after a reconnect
-        self._stream = None
+        self._buffer_seconds = buffer_seconds
+        self._process: subprocess.Popen | None = None
+        self._memory: shared_memory.SharedMemory | None = None
+        self._ring: SampleRing | None = None
+        self._clock_offset = 0
+        self._flags_before = 0
         self._last_data = time.monotonic()
         self._lost_at: float | None = None
         self._next_retry = 0.0
-        self._lock = threading.Lock()  # guards stream open/close, never taken by the callback
         self.connected = False
         self.finished = False
-        self._open()
+        self.device_name = str(device or "default")
+        self._start(wait=True)
 
-    # -- the real-time side ------------------------------------------------------------------
-    def _callback(self, indata: np.ndarray, frames: int, time_info: object, status: object) -> None:
-        if status:
-            self._status_flags += 1
-        if frames > self._scratch.size:  # larger than planned: take the slice we can hold
-            indata = indata[-self._scratch.size:]
-            frames = self._scratch.size
-        mono = self._scratch[:frames]
-        if indata.shape[1] == 1:
-            mono[:] = indata[:, 0]
-        else:
-            np.mean(indata, axis=1, out=mono)
-        self._ring.push(mono)
+    def _start(self, wait: bool) -> None:
+        """Launch a capture process; with `wait`, block until it runs or fail with its reason."""
+        rate_hint = self.sample_rate or 48000
+        capacity = int(self._buffer_seconds * max(rate_hint, 48000))
+        memory = shared_memory.SharedMemory(create=True, size=SampleRing.nbytes(capacity))
+        ring = SampleRing(capacity, memory.buf)
+        ring.header[:] = 0
+        cmd = [sys.executable, "-m", "realtime.capture", "--ring", memory.name, "--capacity", str(capacity),
+               "--block-size", str(self.block_size), "--channels", str(self.channels)]
+        if self._device_request is not None:
+            cmd += ["--device", self._device_request]
+        if self.sample_rate:
+            cmd += ["--sample-rate", str(self.sample_rate)]
+        process = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                                   stderr=subprocess.PIPE, text=True, env=_capture_env())
+        self._process, self._memory, self._ring = process, memory, ring
+        self._started_at = time.monotonic()
+        if wait:
+            deadline = time.monotonic() + self.START_TIMEOUT
+            while ring.header[STATE] == STARTING and process.poll() is None and time.monotonic() < deadline:
+                time.sleep(0.01)
+            if ring.header[STATE] != RUNNING:
+                reason = self._stop_process()
+                raise AudioInputError(reason or "the capture device did not start")
+            self._on_running()
+
+    def _on_running(self) -> None:
+        ring = self._ring
+        self.sample_rate = int(ring.header[RATE])
+        self.channels = int(ring.header[CHANNELS])
+        info = json.loads(self._process.stdout.readline() or "{}")
+        self.device_name = info.get("device", self.device_name)
+        if self._lost_at is not None:
+            gap = int((time.monotonic() - self._lost_at) * self.sample_rate)
+            self._clock_offset += gap
+            self.health.reconnects += 1
+            self._lost_at = None
+        self._last_data = time.monotonic()
+        self.connected = True
+
+    def _stop_process(self) -> str:
+        """Kill the capture process (it may be stuck inside PortAudio) and free its ring."""
+        process, self._process = self._process, None
+        reason = ""
+        if process is not None:
+            if process.poll() is None:
+                process.kill()
+            try:
+                _, err = process.communicate(timeout=5)
+                reason = _last_line(err or "")
+            except subprocess.TimeoutExpired:
+                pass
+        if self._ring is not None:
+            self._clock_offset += self._ring.written
+            self._flags_before += int(self._ring.header[FLAGS])
+        self._ring = None
+        if self._memory is not None:
+            self._memory.close()
+            self._memory.unlink()
+            self._memory = None
+        self.connected = False
+        return reason
 
     # -- the analysis-thread side --------------------------------------------------------------
     def read(self, timeout: float | None = 0.1) -> AudioBlock | None:
         """Samples captured since the last call, or None if nothing arrived within `timeout`."""
         deadline = time.monotonic() + (timeout or 0.0)
         while True:
-            if self.connected and self._ring.written > self._ring.read_pos:
-                return self._take()
+            ring = self._ring
+            if self.connected and ring is not None and ring.written > ring.read_pos:
+                return self._take(ring)
             self._watch()
             if time.monotonic() >= deadline:
                 return None
             time.sleep(0.001)
 
-    def _take(self) -> AudioBlock:
-        start, mono, lost = self._ring.pop(self._ring.capacity)
+    def _take(self, ring: SampleRing) -> AudioBlock:
+        start, mono, lost = ring.pop(ring.capacity)
         if lost:
             self.health.overflows += 1
-        self.health.xruns = self._status_flags
+        self.health.xruns = self._flags_before + int(ring.header[FLAGS])
         self._last_data = time.monotonic()
         self.health.inspect(mono)
         return AudioBlock(mono, start + self._clock_offset, self.sample_rate)
 
     def _watch(self) -> None:
-        """Detect a vanished device and reopen it when it comes back."""
         now = time.monotonic()
-        stream = self._stream
         if self.connected:
-            inactive = stream is None or not stream.active
-            if inactive or now - self._last_data > self.STALL_SECONDS:
-                self._lose(now)
-        elif now >= self._next_retry:
+            if self._process.poll() is not None or now - self._last_data > self.STALL_SECONDS:
+                self.health.dropouts += 1
+                self._stop_process()
+                self._lost_at = now
+                self._next_retry = now + self.RETRY_SECONDS
+            return
+        if self._process is None:
+            if now >= self._next_retry:
+                self._start(wait=False)
+            return
+        state = self._ring.header[STATE]
+        if state == RUNNING:
+            self._on_running()
+        elif state == FAILED or self._process.poll() is not None or now - self._started_at > self.START_TIMEOUT:
+            self._stop_process()
             self._next_retry = now + self.RETRY_SECONDS
-            try:
-                rescan_devices()
-                self.device_index = resolve_device(self._device_request)
-                self._open()
-            except Exception:  # noqa: BLE001 - the device is still gone; try again later
-                self._close_stream()
-
-    def _lose(self, now: float) -> None:
-        self.health.dropouts += 1
-        self._lost_at = now
-        self._close_stream()
-
-    def _open(self) -> None:
-        sd = _sounddevice()
-        with self._lock:
-            try:
-                stream = sd.InputStream(device=self.device_index, samplerate=self.sample_rate,
-                                        blocksize=self.block_size, channels=self.channels,
-                                        dtype="float32", callback=self._callback)
-            except sd.PortAudioError as err:
-                raise AudioInputError(f"cannot open capture device {self.device_name!r}: {err}") from None
-            if self._lost_at is not None:
-                # Continue the sample clock across the dropout by the wall time it lasted.
-                gap = int((time.monotonic() - self._lost_at) * self.sample_rate)
-                self._clock_offset += self._ring.written + gap
-                self.health.reconnects += 1
-                self._lost_at = None
-            self._ring = SampleRing(self._ring.capacity)
-            try:
-                stream.start()
-            except sd.PortAudioError as err:
-                stream.close()
-                self._lost_at = time.monotonic()
-                raise AudioInputError(f"cannot start capture device {self.device_name!r}: {err}") from None
-            self._stream = stream
-            self._last_data = time.monotonic()
-            self.connected = True
-
-    def _close_stream(self) -> None:
-        with self._lock:
-            self.connected = False
-            stream, self._stream = self._stream, None
-        if stream is not None:
-            try:
-                stream.abort()
-                stream.close()
-            except Exception:  # noqa: BLE001 - a dead device may fail to close; it is gone anyway
-                pass
 
     @property
     def position(self) -> int:
         """Current sample-clock position of the capture (what has been captured so far)."""
-        return self._ring.written + self._clock_offset
+        if self._lost_at is not None:
+            return self._clock_offset + int((time.monotonic() - self._lost_at) * max(self.sample_rate, 1))
+        return self._clock_offset + (self._ring.written if self._ring is not None else 0)
 
     def close(self) -> None:
         self.finished = True
-        self._close_stream()
+        self._stop_process()
 
     def __enter__(self) -> LiveSource:
         return self

@@ -11,7 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
-from realtime.audio import FileSource, InputHealth, SampleRing
+from realtime.audio import FileSource, InputHealth
+from realtime.capture import SampleRing
 from realtime.beats.tracker import BeatTracker
 from realtime.mel import MelConfig, StreamingMel
 

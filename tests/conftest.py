@@ -39,9 +39,6 @@ def jack_server():
             yield server
             return
     server = JackServer().start()
-    server.activate()
-    from realtime.audio import rescan_devices
-
-    rescan_devices()
+    server.activate()  # capture processes inherit the environment
     yield server
     server.stop()
