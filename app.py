@@ -251,6 +251,9 @@ def run_show(show: Show, args: argparse.Namespace) -> dict:
     finally:
         show.engine.stop()
         flusher.join()
+        show.source.close()
+        if show.control is not None:
+            show.control.close()
         for sig, handler in stop_signals.items():
             signal.signal(sig, handler)
     result = report(show, args, time.monotonic() - started)

@@ -15,6 +15,8 @@ import time
 from importlib import metadata
 from typing import Callable
 
+HEADLINE = ("frame_cost_us_median", "frame_cost_us_p99", "audio_to_osc_latency_ms_median",
+            "audio_to_osc_latency_ms_p99", "replay_realtime_factor", "rss_mb", "deadline_misses")
 PACKAGES = ("numpy", "onnxruntime", "aubio-ledfx", "moderngl", "sounddevice", "python-osc", "glfw")
 
 
@@ -38,23 +40,23 @@ def machine() -> dict:
 
 
 def suites() -> dict[str, Callable[[bool], dict]]:
-    from realtime import frontend_bench
+    from realtime import frontend_bench, show_bench
     from realtime.beats import bench as beats_bench
     from realtime.dance import bench as dance_bench
     from realtime.osc import bench as osc_bench
     from realtime.render import bench as render_bench
 
     return {"frontend": frontend_bench.run, "beats": beats_bench.run, "dance": dance_bench.run,
-            "osc": osc_bench.run, "render": render_bench.run}
+            "osc": osc_bench.run, "render": render_bench.run, "show": show_bench.run}
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m realtime.bench", description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="shorter runs (about a minute in all)")
     parser.add_argument("--only", action="append", help="run only these suites (repeatable)")
+    parser.add_argument("--soak-minutes", type=float, default=0.0,
+                        help="also soak the live show this long at real-time pace (10 routinely, 60 for a release)")
     args = parser.parse_args(argv)
-    if hasattr(os, "sched_setaffinity"):
-        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})  # one core, as the show gets
     available = suites()
     chosen = args.only or list(available)
     unknown = [name for name in chosen if name not in available]
@@ -63,10 +65,20 @@ def main(argv: list[str] | None = None) -> int:
               file=sys.stderr)
         return 2
     result: dict = {"machine": machine(), "quick": args.quick}
+    everything = os.sched_getaffinity(0)
     for name in chosen:
         started = time.perf_counter()
-        result[name] = available[name](args.quick)
+        if name == "show":  # pins its own engine thread; jackd and the capture process run free
+            result[name] = available[name](args.quick, args.soak_minutes)
+        else:
+            os.sched_setaffinity(0, {max(everything)})  # one core, as the show's engine gets
+            result[name] = available[name](args.quick)
+            os.sched_setaffinity(0, everything)
         result[name]["suite_seconds"] = round(time.perf_counter() - started, 1)
+    show = result.get("show", {})
+    for key in HEADLINE:  # the figures a performer asks about, at the top level
+        if key in show:
+            result[key] = show[key]
     print(json.dumps(result, indent=2))
     return 0
 

@@ -37,6 +37,7 @@ class ShowFrame:
     style_weights: tuple[float, ...]
     energy: float
     idle: bool  # danced without audio (device lost)
+    level: float  # loudest mel band of this frame (log power): what the frame heard
 
 
 class FrameSink(Protocol):
@@ -164,10 +165,13 @@ class Engine:
             pose = self._held_pose
         self._held_pose = pose
         tracker_state = self.beat_clock.latest
-        bpm = float(tracker_state.bpm) if tracker_state is not None and not idle else self._last_bpm
         confidence = float(tracker_state.confidence) if tracker_state is not None and not idle else 0.0
-        if bpm > 0 and not idle:
-            self._last_bpm = bpm
+        if idle:
+            bpm = self._last_bpm  # the idle groove keeps the last tempo
+        elif confidence > 0.0:
+            bpm = self._last_bpm = float(tracker_state.bpm)
+        else:
+            bpm = 0.0  # no tempo heard (yet): the feed says 0
         beat_index = None
         if beat.fired:
             self.stats.beats += 1
@@ -175,7 +179,7 @@ class Engine:
         frame = ShowFrame(index=index, time=index / self.fps, pose=pose, beat_index=beat_index,
                           bpm=bpm, confidence=confidence, phase=float(beat.phase),
                           style=self.state.style, style_weights=tuple(float(w) for w in weights),
-                          energy=self.state.energy, idle=idle)
+                          energy=self.state.energy, idle=idle, level=float(mel_frame.max()))
         for sink in self.sinks:
             try:
                 sink.process(frame)
@@ -185,7 +189,8 @@ class Engine:
         self._cost_since_frame = 0.0
         self.stats.frames += 1
         self.stats.idle_frames += idle
-        self.stats.last_bpm = bpm
+        if bpm > 0:
+            self.stats.last_bpm = bpm
         self.stats.frame_costs_us.append(cost * 1e6)
         if cost > 1.0 / self.fps:
             self.stats.deadline_misses += 1

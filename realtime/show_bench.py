@@ -1,0 +1,216 @@
+"""Benchmarks of the whole show: replay speed, live per-frame cost, audio-to-OSC latency, soak.
+
+Live figures go through a real device: a JACK dummy server of our own, the capture process,
+the engine, the OSC feed, and a UDP listener, all on this machine. A JACK client (the
+"player") injects clicks into the capture port and notes when each was written; the listener
+notes when the OSC bundle of the frame containing it arrives.
+"""
+
+from __future__ import annotations
+
+import os
+import resource
+import socket
+import threading
+import time
+
+import numpy as np
+
+from realtime.audio import FileSource, LiveSource
+from realtime.dance import DEFAULT_MODEL, DanceRuntime
+from realtime.engine import Engine, ShowFrame
+from realtime.groove import demo_groove, demo_groove_wav
+from realtime.jackd import JackPlayer, JackServer, capture_ports
+from realtime.mel import MelConfig
+from realtime.osc.codec import decode_packet
+from realtime.osc.sender import OscFeed
+from realtime.outputs import OscSink
+
+FPS = 25
+MODEL = [DEFAULT_MODEL]  # the shipped model; benchmarks of another set it here
+
+
+def on_one_core(work) -> None:
+    """Run `work` with this thread pinned to one CPU (the capture process and jackd stay free)."""
+    os.sched_setaffinity(0, {max(os.sched_getaffinity(0))})
+    work()
+
+
+def rss_mb() -> float:
+    with open("/proc/self/status") as status:
+        for line in status:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def _percentiles(values: list[float], name: str, unit: str) -> dict:
+    data = np.asarray(values or [np.nan])
+    return {f"{name}_{unit}_median": round(float(np.nanmedian(data)), 2),
+            f"{name}_{unit}_p99": round(float(np.nanpercentile(data, 99)), 2)}
+
+
+def replay(seconds: float = 180.0) -> dict:
+    """A 3-minute song through the engine as fast as it goes: analysis + model, no outputs."""
+    source = FileSource(demo_groove_wav(44100, seconds), block_size=4096)
+    runtime = DanceRuntime(MODEL[0], fps=FPS, mel_config=MelConfig(source.sample_rate, FPS))
+    engine = Engine(source, runtime, fps=FPS)
+    began = time.perf_counter()
+    engine.run()
+    wall = time.perf_counter() - began
+    return {"replay_seconds": seconds, "replay_wall_s": round(wall, 2),
+            "replay_realtime_factor": round(seconds / wall, 1),
+            **_percentiles(engine.stats.frame_costs_us, "replay_frame_cost", "us")}
+
+
+class FrameListener:
+    """A UDP OSC listener noting when each frame's first bundle arrives (monotonic seconds)."""
+
+    def __init__(self) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.2)
+        self.port = self.sock.getsockname()[1]
+        self.arrivals: dict[int, float] = {}
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                data = self.sock.recv(65536)
+            except TimeoutError:
+                continue
+            arrived = time.monotonic()
+            for message in decode_packet(data):
+                if message.address.endswith("/frame"):
+                    self.arrivals.setdefault(int(message.args[0]), arrived)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join()
+        self.sock.close()
+
+
+class FrameLog:
+    """Engine-side sink: each frame's level, so the bench can tell which frame heard a click."""
+
+    def __init__(self) -> None:
+        self.levels: dict[int, float] = {}
+
+    def process(self, frame: ShowFrame) -> None:
+        self.levels[frame.index] = frame.level
+
+
+class ClickPlayer(JackPlayer):
+    """Plays silence with a click every `interval` s, noting the monotonic time each click is written."""
+
+    def __init__(self, sample_rate: int, interval: float, count: int) -> None:
+        click = np.zeros(int(interval * sample_rate), np.float32)
+        click[:64] = 0.8
+        super().__init__(np.tile(click, count), name="choreo-clicks")
+        self.period = click.size
+        self.click_times: list[float] = []
+
+    def _process(self, frames: int) -> None:
+        before = self.position
+        now = time.monotonic()
+        super()._process(frames)
+        if self.start_frame is None:
+            return
+        offset = (-before) % self.period
+        if before < self.signal.size and offset < frames:
+            self.click_times.append(now + offset / self.sample_rate)
+
+
+def live(seconds: float, server: JackServer) -> dict:
+    """Clicks through JACK -> capture -> engine -> OSC -> listener: latency, chain cost, RSS."""
+    interval = 1.0
+    source = LiveSource(device="system", sample_rate=server.sample_rate, block_size=server.period)
+    ports = [p for p in capture_ports() if p.endswith(":in_0")]
+    listener = FrameListener()
+    runtime = DanceRuntime(MODEL[0], fps=FPS, mel_config=MelConfig(source.sample_rate, FPS))
+    feed = OscFeed([f"127.0.0.1:{listener.port}"])
+    log = FrameLog()
+    engine = Engine(source, runtime, fps=FPS, sinks=[log, OscSink(feed, runtime.styles)])
+    thread = threading.Thread(target=on_one_core, args=(engine.run,), daemon=True)
+    thread.start()
+    time.sleep(0.5)
+    player = ClickPlayer(source.sample_rate, interval, int(seconds / interval))
+    rss_start = rss_mb()
+    player.play(ports[-1:])
+    player.done.wait(seconds + 5)
+    time.sleep(0.3)
+    engine.stop()
+    thread.join(5)
+    player.close()
+    source.close()
+    listener.close()
+    feed.close()
+    # The frame that heard click i: the first loud frame after a quiet one.
+    indices = sorted(log.levels)
+    threshold = float(np.median(list(log.levels.values()))) + 5.0  # ~22 dB above the silence
+    loud = [i for i in indices if log.levels[i] > threshold and log.levels.get(i - 1, threshold) <= threshold]
+    latencies = []
+    for click_time, frame in zip(player.click_times, loud):
+        if frame in listener.arrivals:
+            latencies.append((listener.arrivals[frame] - click_time) * 1000)
+    stats = engine.stats
+    return {"live_seconds": seconds, "clicks": len(player.click_times), "clicks_matched": len(latencies),
+            **_percentiles(latencies, "audio_to_osc_latency", "ms"),
+            **_percentiles(stats.frame_costs_us[FPS:], "frame_cost", "us"),
+            "deadline_misses": stats.deadline_misses, "xruns": source.health.xruns,
+            "rss_mb_start": round(rss_start, 1), "rss_mb": round(rss_mb(), 1)}
+
+
+def soak(minutes: float, server: JackServer) -> dict:
+    """The demo groove, looped, at real-time pace through JACK for `minutes`: misses, RSS, health."""
+    source = LiveSource(device="system", sample_rate=server.sample_rate, block_size=server.period)
+    ports = [p for p in capture_ports() if p.endswith(":in_0")]
+    runtime = DanceRuntime(MODEL[0], fps=FPS, mel_config=MelConfig(source.sample_rate, FPS))
+    speeds: list[float] = []
+    previous: list[np.ndarray] = []
+
+    class Health:
+        def process(self, frame: ShowFrame) -> None:
+            if previous:
+                speeds.append(float(np.mean(np.linalg.norm(frame.pose - previous[0], axis=1))) * FPS)
+            previous[:] = [frame.pose]
+
+    engine = Engine(source, runtime, fps=FPS, sinks=[Health()])
+    thread = threading.Thread(target=on_one_core, args=(engine.run,), daemon=True)
+    thread.start()
+    loop = demo_groove(server.sample_rate, 60.0)
+    player = JackPlayer(np.tile(loop, int(np.ceil(minutes))), name="choreo-soak")
+    player.play(ports[-1:])
+    rss_samples = []
+    end = time.monotonic() + minutes * 60
+    while time.monotonic() < end and not player.done.is_set():
+        time.sleep(min(10.0, max(0.0, end - time.monotonic())))
+        rss_samples.append(round(rss_mb(), 1))
+    engine.stop()
+    thread.join(5)
+    player.close()
+    source.close()
+    minute = FPS * 60
+    per_minute = [float(np.mean(speeds[i:i + minute])) for i in range(0, len(speeds), minute)]
+    return {"soak_minutes": minutes, "soak_frames": engine.stats.frames,
+            "soak_deadline_misses": engine.stats.deadline_misses, "soak_xruns": source.health.xruns,
+            "soak_dropouts": source.health.dropouts, "soak_rss_mb": rss_samples,
+            "soak_rss_growth_mb": round(rss_samples[-1] - rss_samples[0], 1) if rss_samples else None,
+            "soak_mean_joint_speed_m_s_per_minute": [round(v, 3) for v in per_minute],
+            **_percentiles(engine.stats.frame_costs_us[FPS:], "soak_frame_cost", "us")}
+
+
+def run(quick: bool = False, soak_minutes: float = 0.0) -> dict:
+    result: dict = {}
+    replay_thread = threading.Thread(target=on_one_core, args=(lambda: result.update(replay(60.0 if quick else 180.0)),))
+    replay_thread.start()
+    replay_thread.join()
+    with JackServer(name=f"choreo-bench-{threading.get_native_id()}") as server:
+        server.activate()
+        result.update(live(10.0 if quick else 60.0, server))
+        if soak_minutes:
+            result.update(soak(soak_minutes, server))
+    return result
