@@ -3,6 +3,7 @@
 `python -m models.export --run runs/cdhc --out models/cdhc.onnx` writes models/cdhc.onnx (one frame
 per call; every dilated layer's past frames and the latched anchor are explicit inputs/outputs) and
 models/cdhc.json (skeleton, link lengths, fps, mel parameters, styles, I/O names, provenance).
+models/cdhc.pt keeps the torch weights for the parity test.
 `--window` also writes the whole-window graph the benchmark recomputes each frame for comparison.
 """
 
@@ -140,6 +141,9 @@ def main(argv=None) -> int:
         if old.get("onnx_sha256") == info["onnx_sha256"]:
             info["metrics"] = old.get("metrics", {})
     json_path.write_text(json.dumps(info, indent=1))
+    # the torch weights travel with the ONNX so every shipped model can be parity-tested
+    torch.save({"model": model.state_dict(), "meta": meta, "epoch": meta["epochs_done"]},
+               out.with_suffix(".pt"))
     if args.window:
         export_window(model, out.with_name(out.stem + "_window.onnx"), args.window)
     print(f"wrote {out} ({out.stat().st_size / 1e6:.2f} MB) and {json_path}")

@@ -15,6 +15,8 @@ Adaptations (stated in the evaluation table):
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 from scipy import linalg
 from scipy.ndimage import gaussian_filter1d
@@ -39,10 +41,15 @@ def kinetic_features(positions: np.ndarray, fps: int = FPS) -> np.ndarray:
     return np.stack([horizontal, vertical, energy], -1).reshape(-1)
 
 
+def facing(positions: np.ndarray) -> np.ndarray:
+    """Heading angle per frame from the hips (same rule as realtime.pose.heading)."""
+    return np.arctan2(-(positions[:, J["L_hip"], 2] - positions[:, J["R_hip"], 2]),
+                      positions[:, J["L_hip"], 0] - positions[:, J["R_hip"], 0])
+
+
 def body_frame(positions: np.ndarray) -> np.ndarray:
     """Positions relative to the pelvis (horizontally), rotated so the dancer faces +z."""
-    theta = np.arctan2(-(positions[:, J["L_hip"], 2] - positions[:, J["R_hip"], 2]),
-                       positions[:, J["L_hip"], 0] - positions[:, J["R_hip"], 0])
+    theta = facing(positions)
     centred = positions - positions[:, :1] * np.array([1.0, 0.0, 1.0])
     return np.einsum("tij,tkj->tki", rotation_y(-theta), centred)
 
@@ -91,8 +98,7 @@ def geometric_relations(positions: np.ndarray, fps: int = FPS) -> np.ndarray:
     hands = np.linalg.norm(body[:, J["L_hand"]] - body[:, J["R_hand"]], axis=-1)
     feet = np.linalg.norm(body[:, J["L_ankle"]] - body[:, J["R_ankle"]], axis=-1)
     lean = body[:, J["spine"], 2]
-    theta = np.unwrap(np.arctan2(-(world[:, J["L_hip"], 2] - world[:, J["R_hip"], 2]),
-                                 world[:, J["L_hip"], 0] - world[:, J["R_hip"], 0]))
+    theta = np.unwrap(facing(world))
     root_speed = np.linalg.norm(np.diff(world[:, 0, [0, 2]], axis=0), axis=-1) * fps
     rel += [hands > 3.0 * scale, hands < 1.0 * scale, feet > 1.5 * scale,
             body[:, J["L_ankle"], 0] < body[:, J["R_ankle"], 0],  # left foot right of the right
@@ -111,8 +117,9 @@ def frechet_distance(features: np.ndarray, reference: np.ndarray) -> float:
     a, b = (features - mean) / std, (reference - mean) / std
     mu_a, mu_b = a.mean(0), b.mean(0)
     cov_a, cov_b = np.cov(a, rowvar=False), np.cov(b, rowvar=False)
-    root, _ = linalg.sqrtm(cov_a @ cov_b, disp=False)
-    root = root.real
+    with warnings.catch_warnings():  # few clips in many dims: singular products are expected
+        warnings.simplefilter("ignore")
+        root = np.real(linalg.sqrtm(cov_a @ cov_b))
     value = float(((mu_a - mu_b) ** 2).sum() + np.trace(cov_a + cov_b - 2 * root))
     return max(value, 0.0)
 

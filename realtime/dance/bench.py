@@ -43,23 +43,25 @@ def run(quick: bool = True, model_path: Path = DEFAULT_MODEL) -> dict:
         options = ort.SessionOptions()
         options.intra_op_num_threads = options.inter_op_num_threads = 1
         session = ort.InferenceSession(str(window_path), options, providers=["CPUExecutionProvider"])
-        width = runtime.meta["receptive_field_frames"]
-        feeds = {"prev_pose": np.zeros((1, width, 64), np.float32),
-                 "mel": rng.normal(-3.0, 2.0, (1, width, 80)).astype(np.float32),
-                 "beat": np.zeros((1, width, 4), np.float32),
-                 "style": np.tile(style, (1, width, 1)), "fired": np.zeros((1, width), np.float32),
-                 "anchor_valid": np.zeros((1, width), np.float32),
-                 "anchor": np.zeros((1, width, 64), np.float32)}
         wanted = {i.name for i in session.get_inputs()}  # unused inputs are pruned at export
-        feeds = {k: v for k, v in feeds.items() if k in wanted}
-        recompute = []
-        for _ in range(20 if quick else 200):
-            began = time.perf_counter()
-            session.run(None, feeds)
-            recompute.append(time.perf_counter() - began)
-        result["recompute"] = _percentiles(recompute[2:])
-        result["speedup_median"] = round(result["recompute"]["median_ms"]
-                                         / result["step"]["median_ms"], 1)
+        # the receptive field, and 1024 frames (41 s) of history as Listen to Dance re-ran it
+        for label, width in (("recompute_receptive_field", runtime.meta["receptive_field_frames"]),
+                             ("recompute_1024_frames", 1024)):
+            feeds = {"prev_pose": np.zeros((1, width, 64), np.float32),
+                     "mel": rng.normal(-3.0, 2.0, (1, width, 80)).astype(np.float32),
+                     "beat": np.zeros((1, width, 4), np.float32),
+                     "style": np.tile(style, (1, width, 1)), "fired": np.zeros((1, width), np.float32),
+                     "anchor_valid": np.zeros((1, width), np.float32),
+                     "anchor": np.zeros((1, width, 64), np.float32)}
+            feeds = {k: v for k, v in feeds.items() if k in wanted}
+            times = []
+            for _ in range(20 if quick else 100):
+                began = time.perf_counter()
+                session.run(None, feeds)
+                times.append(time.perf_counter() - began)
+            result[label] = {"frames": width, **_percentiles(times[2:])}
+            result[f"speedup_vs_{label}"] = round(result[label]["median_ms"]
+                                                  / result["step"]["median_ms"], 1)
     return result
 
 

@@ -1,0 +1,277 @@
+"""Evaluate a shipped dance model: `python -m models.evaluate [--model models/cdhc.onnx]`.
+
+Every model row is generated from the music alone through the live path (models.generate). Rows on
+the valid split: ground truth, the train-vs-valid real-data floor, a mean pose, nearest-neighbour
+retrieval from train by music, the model with and without anchors, and the model fed another valid
+song (the control that shows the dance follows the music). `--audio-dir` adds the same rows on any
+folder of audio (beats from `<name>.beats` if present). Also a long run (default 10 min) and the
+step-cost benchmark. Writes JSON + markdown and stores the headline metrics in the model's JSON.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import soundfile as sf
+
+from models import metrics as M
+from models.data import DataMissing, load_dances, resolve_data_dir
+from models.generate import dance_to_audio
+from realtime.dance import DEFAULT_MODEL, DanceModelError, DanceRuntime
+from realtime.pose import decode, rotation_y
+
+FPS = 25
+AUDIO_SUFFIXES = (".wav", ".flac", ".ogg", ".mp3")
+
+
+def summarise(dances: list[dict], reference_k: np.ndarray, reference_g: np.ndarray, skeleton) -> dict:
+    """Metrics of a row; each dance dict has positions, beats (s)."""
+    clip_list = [c for d in dances for c in M.clips(d["positions"])]
+    feats_k = np.stack([M.kinetic_features(c) for c in clip_list])
+    feats_g = np.stack([M.geometric_features(c) for c in clip_list])
+    per = lambda fn: float(np.nanmean([fn(d) for d in dances]))
+    periods = [M.dominant_period_beats(d["positions"], float(np.median(np.diff(d["beats"]))))
+               for d in dances]
+    periods = np.asarray([p for p in periods if np.isfinite(p)])
+    return {
+        "FID_k": M.frechet_distance(feats_k, reference_k),
+        "FID_g": M.frechet_distance(feats_g, reference_g),
+        "Div_k": M.diversity(feats_k, reference_k), "Div_g": M.diversity(feats_g, reference_g),
+        "BAS": per(lambda d: M.beat_align_score(d["positions"], d["beats"])),
+        "BAS_half_beat_shift": per(lambda d: M.beat_align_score(d["positions"],
+                                                                M.half_beat_shift(d["beats"]))),
+        "PFC": per(lambda d: M.pfc(d["positions"])),
+        "foot_skating": per(lambda d: M.foot_skating_ratio(d["positions"])),
+        "bone_length_error": per(lambda d: M.bone_length_error(d["positions"], skeleton.parents,
+                                                               np.asarray(skeleton.lengths))),
+        "freeze_rate": per(lambda d: M.freeze_rate(d["positions"])),
+        "mean_joint_speed": per(lambda d: float(M.mean_joint_speed(d["positions"]).mean())),
+        "acf_period_beats_median": float(np.median(periods)) if len(periods) else float("nan"),
+        "acf_period_near_integer_beats": float(np.mean(np.abs(periods - np.round(periods)) < 0.15))
+        if len(periods) else float("nan"),
+        "clips": len(clip_list),
+    }
+
+
+def mean_pose_dance(train, skeleton, frames: int, rng) -> np.ndarray:
+    features = np.concatenate([d.features for d in train]).mean(0)
+    static = decode(np.repeat(features[None], frames, 0) * np.r_[np.ones(61), np.zeros(3)], skeleton)
+    return static + rng.normal(0.0, 0.001, static.shape).astype(np.float32)
+
+
+def music_windows(mel: np.ndarray, width: int) -> np.ndarray:
+    n = len(mel) // width
+    w = mel[:n * width].reshape(n, width, -1)
+    return np.concatenate([w.mean(1), w.std(1)], 1)
+
+
+def retrieval_dance(target_mel, style, train, width: int = 100, blend: int = 8) -> np.ndarray:
+    """Per 4 s window, the train motion of the same style whose music is nearest (mel mean/std),
+    turned and moved to continue where the previous window ended, seams cross-faded over 8 frames."""
+    pool = [d for d in train if d.style == style] or train
+    keys, owners = [], []
+    for d in pool:
+        k = music_windows(d.mel, width)
+        keys.append(k)
+        owners += [(d, i) for i in range(len(k))]
+    keys = np.concatenate(keys)
+    mean, std = keys.mean(0), keys.std(0) + 1e-6
+    z = (keys - mean) / std
+    out: list[np.ndarray] = []
+    for q in music_windows(target_mel, width):
+        dance, i = owners[int(np.argmin(((z - (q - mean) / std) ** 2).sum(1)))]
+        segment = dance.positions[i * width:(i + 1) * width].astype(np.float64)
+        if out:
+            last = out[-1][-1]
+            turn = M.facing(last[None])[0] - M.facing(segment[:1])[0]
+            pivot = segment[0, 0] * np.array([1.0, 0.0, 1.0])
+            segment = (segment - pivot) @ rotation_y(np.asarray(turn)).T + last[0] * np.array([1, 0, 1])
+            fade = np.linspace(0.0, 1.0, blend + 2)[1:-1, None, None]
+            segment[:blend] = (1 - fade) * last + fade * segment[:blend]
+        out.append(segment)
+    motion = np.concatenate(out).astype(np.float32) if out else np.zeros((0, 21, 3), np.float32)
+    tail = len(target_mel) - len(motion)
+    return np.concatenate([motion, np.repeat(motion[-1:], tail, 0)]) if tail > 0 else motion
+
+
+def generate_rows(runtime_on, runtime_off, items, seed: int) -> dict[str, list[dict]]:
+    """items: dicts with audio, beats, style, frames. Rows: model, no anchors, other song."""
+    rows = {"model (anchors)": [], "model, no anchors": [], "model fed another song": []}
+    for i, item in enumerate(items):
+        other = items[(i + 1) % len(items)]
+        for name, runtime, audio in (("model (anchors)", runtime_on, item["audio"]),
+                                     ("model, no anchors", runtime_off, item["audio"]),
+                                     ("model fed another song", runtime_on, other["audio"])):
+            poses, _ = dance_to_audio(audio, runtime, item["style"], seed, max_frames=item["frames"])
+            if len(poses) < item["frames"]:  # a shorter other song: keep dancing to it looped
+                more, _ = dance_to_audio(audio, runtime, item["style"], seed + 1,
+                                         max_frames=item["frames"] - len(poses))
+                more[..., [0, 2]] += poses[-1:, :1, [0, 2]] - more[:1, :1, [0, 2]]
+                poses = np.concatenate([poses, more])
+            rows[name].append({"positions": poses, "beats": item["beats"]})
+    return rows
+
+
+def long_run(runtime, audio_paths: list[Path], minutes: float, style: str, seed: int) -> dict:
+    """Dance `minutes` of concatenated songs in one stream; check for explosion, collapse, drift."""
+    signals, rate = [], None
+    for path in audio_paths:
+        signal, sr = sf.read(str(path), dtype="float32", always_2d=True)
+        if rate is None:
+            rate = sr
+        if sr == rate:
+            signals.append(signal.mean(1))
+    song = np.concatenate(signals)
+    need = int(minutes * 60 * rate)
+    song = np.tile(song, need // len(song) + 1)[:need]
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "long.wav"
+        sf.write(str(path), song, rate)
+        began = time.time()
+        poses, fired = dance_to_audio(path, runtime, style, seed)
+        seconds = time.time() - began
+    minute = 60 * FPS
+    body = M.body_frame(poses)
+    energy = [float(M.mean_joint_speed(body[i:i + minute]).mean())
+              for i in range(0, len(poses) - minute + 1, minute)]
+    extent = np.linalg.norm(poses - poses[:, :1], axis=-1).max()
+    travel = np.linalg.norm(poses[:, 0, [0, 2]] - poses[:1, 0, [0, 2]], axis=-1)
+    return {"minutes": round(len(poses) / FPS / 60, 2), "finite": bool(np.isfinite(poses).all()),
+            "recoveries": runtime.recoveries,
+            "max_joint_distance_from_pelvis_m": float(extent),
+            "pelvis_height_range_m": [float(poses[:, 0, 1].min()), float(poses[:, 0, 1].max())],
+            "max_travel_from_start_m": float(travel.max()),
+            "motion_energy_per_minute_m_per_s": [round(e, 4) for e in energy],
+            "energy_last_over_first": round(energy[-1] / energy[0], 3) if energy and energy[0] else None,
+            "freeze_rate": M.freeze_rate(poses), "beats_fired": len(fired),
+            "generation_wall_s": round(seconds, 1)}
+
+
+def markdown_table(rows: dict[str, dict], title: str) -> str:
+    cols = ["FID_k", "FID_g", "Div_k", "Div_g", "BAS", "BAS_half_beat_shift", "PFC", "foot_skating",
+            "bone_length_error", "freeze_rate", "mean_joint_speed", "acf_period_beats_median",
+            "acf_period_near_integer_beats"]
+    heads = ["FID_k", "FID_g", "Div_k", "Div_g", "BAS", "BAS ½-beat", "PFC", "skate", "bone err",
+             "freeze", "speed m/s", "ACF period (beats)", "ACF ≈ int"]
+    lines = [f"**{title}**", "", "| row | " + " | ".join(heads) + " |",
+             "|---|" + "---|" * len(heads)]
+    for name, values in rows.items():
+        lines.append(f"| {name} | " + " | ".join(f"{values[c]:.3f}" for c in cols) + " |")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--model", default=str(DEFAULT_MODEL))
+    p.add_argument("--data", default=None)
+    p.add_argument("--audio-dir", default=None, help="extra folder of audio (beats from *.beats)")
+    p.add_argument("--long-minutes", type=float, default=10.0)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", default=None, help="JSON path (default: next to the model, *_eval.json)")
+    p.add_argument("--no-store", action="store_true", help="do not write metrics into the model JSON")
+    args = p.parse_args(argv)
+    model_path = Path(args.model)
+    try:
+        root = resolve_data_dir(args.data)
+        runtime_on = DanceRuntime(model_path, anchors=True)
+        runtime_off = DanceRuntime(model_path, anchors=False)
+        train = load_dances(root, "train")
+        valid = load_dances(root, "valid")
+    except (DataMissing, DanceModelError) as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    skeleton = runtime_on.skeleton
+    rng = np.random.default_rng(args.seed)
+    began = time.time()
+    results: dict = {"model": str(model_path), "command": "python -m models.evaluate " + " ".join(
+        sys.argv[1:] if argv is None else argv), "fps": FPS, "clip_seconds": 20.0, "sets": {}}
+
+    # -- valid split -----------------------------------------------------------------------------
+    gt = [{"positions": d.positions, "beats": d.beats} for d in valid]
+    ref_clips = [c for d in valid for c in M.clips(d.positions)]
+    ref_k = np.stack([M.kinetic_features(c) for c in ref_clips])
+    ref_g = np.stack([M.geometric_features(c) for c in ref_clips])
+    items = [{"audio": root / "audio" / f"{d.id}.ogg", "beats": d.beats, "style": d.style,
+              "frames": d.frames} for d in valid]
+    rows = {"ground truth (valid)": gt,
+            "real-data floor (train dances)": [{"positions": d.positions, "beats": d.beats}
+                                               for d in train],
+            "mean pose (+1 mm jitter)": [{"positions": mean_pose_dance(train, skeleton, d.frames, rng),
+                                          "beats": d.beats} for d in valid],
+            "nearest-neighbour retrieval by music": [
+                {"positions": retrieval_dance(d.mel, d.style, train), "beats": d.beats} for d in valid]}
+    rows.update(generate_rows(runtime_on, runtime_off, items, args.seed))
+    table = {name: summarise(dances, ref_k, ref_g, skeleton) for name, dances in rows.items()}
+    results["sets"]["valid"] = {"reference": "valid ground-truth clips", "rows": table}
+    markdown = [markdown_table(table, f"Valid split ({len(valid)} dances, {len(ref_clips)} clips of "
+                                      f"20 s; FID reference = valid ground truth)")]
+
+    # -- any folder of audio -----------------------------------------------------------------------
+    if args.audio_dir:
+        folder = Path(args.audio_dir)
+        files = sorted(f for f in folder.iterdir() if f.suffix.lower() in AUDIO_SUFFIXES)
+        train_clips = [c for d in train for c in M.clips(d.positions)]
+        tr_k = np.stack([M.kinetic_features(c) for c in train_clips])
+        tr_g = np.stack([M.geometric_features(c) for c in train_clips])
+        styles = runtime_on.styles
+        items = []
+        for i, f in enumerate(files):
+            info = sf.info(str(f))
+            beats_file = f.with_suffix(".beats")
+            beats = np.loadtxt(beats_file, ndmin=2)[:, 0] if beats_file.is_file() else None
+            frames = int(info.frames * FPS // info.samplerate)
+            items.append({"audio": f, "beats": beats, "style": styles[i % len(styles)],
+                          "frames": frames})
+        items = [it for it in items if it["beats"] is not None and len(it["beats"]) > 2]
+        folder_rows = {"real-data floor (valid dances vs train)": gt,
+                       "mean pose (+1 mm jitter)": [
+                           {"positions": mean_pose_dance(train, skeleton, it["frames"], rng),
+                            "beats": it["beats"]} for it in items]}
+        folder_rows.update(generate_rows(runtime_on, runtime_off, items, args.seed))
+        folder_table = {n: summarise(d, tr_k, tr_g, skeleton) for n, d in folder_rows.items()}
+        results["sets"][str(folder)] = {"reference": "train ground-truth clips",
+                                        "styles": "cycled over files", "rows": folder_table}
+        markdown.append(markdown_table(folder_table, f"{folder.name} ({len(items)} songs the model "
+                                       f"never heard, styles cycled; FID reference = train clips)"))
+
+    # -- long run + cost -------------------------------------------------------------------------
+    if args.long_minutes > 0:
+        runtime_on.recoveries = 0
+        results["long_run"] = long_run(runtime_on, [it["audio"] for it in
+                                                    [{"audio": root / "audio" / f"{d.id}.ogg"}
+                                                     for d in valid]],
+                                       args.long_minutes, "waltz", args.seed)
+        lr = results["long_run"]
+        markdown.append(f"**Long run**: {lr['minutes']} min in one stream (valid songs looped, waltz): "
+                        f"finite {lr['finite']}, recoveries {lr['recoveries']}, max joint distance "
+                        f"from pelvis {lr['max_joint_distance_from_pelvis_m']:.2f} m, pelvis height "
+                        f"{lr['pelvis_height_range_m'][0]:.2f}–{lr['pelvis_height_range_m'][1]:.2f} m, "
+                        f"freeze rate {lr['freeze_rate']:.3f}, motion energy per minute "
+                        f"{lr['motion_energy_per_minute_m_per_s']} m/s (last/first "
+                        f"{lr['energy_last_over_first']}), max travel {lr['max_travel_from_start_m']:.1f} m.")
+    from realtime.dance.bench import run as bench
+    results["bench"] = bench(quick=False, model_path=model_path)
+    results["evaluation_wall_s"] = round(time.time() - began, 1)
+    out = Path(args.out) if args.out else model_path.with_name(model_path.stem + "_eval.json")
+    out.write_text(json.dumps(results, indent=1))
+    md_path = out.with_suffix(".md")
+    md_path.write_text("\n\n".join(markdown) + "\n")
+    if not args.no_store:
+        meta_path = model_path.with_suffix(".json")
+        meta = json.loads(meta_path.read_text())
+        meta["metrics"] = {"valid": table.get("model (anchors)"), "long_run": results.get("long_run"),
+                           "bench": results["bench"], "evaluation": out.name}
+        meta_path.write_text(json.dumps(meta, indent=1))
+    print("\n\n".join(markdown))
+    print(f"\nwrote {out} and {md_path} in {results['evaluation_wall_s']} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,172 @@
+"""The dance runtime on the shipped model: streaming steps, anchors, styles, clear load errors,
+and `models.generate` through the live path (FileSource -> StreamingMel -> BeatTracker)."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pytest
+import soundfile as sf
+from conftest import REPO
+
+from realtime.dance import DEFAULT_MODEL, BeatClock, BeatPhase, DanceModelError, DanceRuntime, parse_style
+from realtime.pose import link_vectors
+
+
+@pytest.fixture()
+def model_copy(tmp_path):
+    if not DEFAULT_MODEL.is_file():
+        pytest.fail(f"the shipped model {DEFAULT_MODEL} is missing")
+    target = tmp_path / "m.onnx"
+    shutil.copy(DEFAULT_MODEL, target)
+    shutil.copy(DEFAULT_MODEL.with_suffix(".json"), target.with_suffix(".json"))
+    return target
+
+
+def dance(runtime, frames, style, rng_seed=0, fire_every=12, first_beat=0):
+    mel = np.random.default_rng(rng_seed).normal(-3, 2, (frames, 80)).astype(np.float32)
+    out = []
+    for k in range(frames):
+        since = (k - first_beat) % fire_every
+        beat = BeatPhase(k >= first_beat and since == 0, since / fire_every, fire_every / 25)
+        out.append(runtime.step(mel[k], beat, style(k) if callable(style) else style))
+    return np.stack(out)
+
+
+def test_steps_give_finite_poses_on_the_fixed_skeleton():
+    runtime = DanceRuntime()
+    poses = dance(runtime, 150, "waltz")
+    assert poses.shape == (150, 21, 3) and poses.dtype == np.float32 and np.isfinite(poses).all()
+    lengths = np.linalg.norm(link_vectors(poses, runtime.skeleton), axis=-1)
+    assert np.abs(lengths - np.asarray(runtime.skeleton.lengths)).max() < 1e-4
+    assert np.linalg.norm(np.diff(poses, axis=0), axis=-1).mean() > 1e-3  # it moves
+    runtime.reset()
+    assert np.array_equal(dance(runtime, 150, "waltz"), poses)  # reset = a fresh, identical dance
+
+
+def test_styles_blend_and_switch_while_dancing():
+    runtime = DanceRuntime()
+    waltz = dance(runtime, 100, "waltz")
+    runtime.reset()
+    switched = dance(runtime, 100, lambda k: "waltz" if k < 50 else "cha-cha=0.5,tango=0.5")
+    assert np.array_equal(switched[:50], waltz[:50]) and not np.allclose(switched[50:], waltz[50:])
+    weights = parse_style("cha-cha=1,waltz=3", runtime.styles)
+    assert weights.sum() == pytest.approx(1.0) and weights[runtime.styles.index("waltz")] == 0.75
+    with pytest.raises(ValueError, match="unknown style"):
+        parse_style("polka", runtime.styles)
+
+
+def test_anchors_change_the_dance_only_after_a_beat():
+    on, off = DanceRuntime(anchors=True), DanceRuntime(anchors=False)
+    a = dance(on, 60, "tango", fire_every=24, first_beat=10)
+    b = dance(off, 60, "tango", fire_every=24, first_beat=10)
+    assert np.array_equal(a[:10], b[:10])  # no anchor exists before the first beat
+    assert not np.allclose(a[10:], b[10:], atol=1e-4)
+
+
+def test_metadata_mismatches_are_one_line_errors(model_copy):
+    with pytest.raises(DanceModelError, match="fps") as error:
+        DanceRuntime(model_copy, fps=30)
+    assert "\n" not in str(error.value)
+    meta_path = model_copy.with_suffix(".json")
+    meta = json.loads(meta_path.read_text())
+    meta["mel"]["n_mels"] = 64
+    meta_path.write_text(json.dumps(meta))
+    with pytest.raises(DanceModelError, match="n_mels"):
+        DanceRuntime(model_copy)
+    meta["mel"]["n_mels"] = 80
+    meta_path.write_text(json.dumps(meta))
+    names = list(meta["skeleton"]["joint_names"])
+    with pytest.raises(DanceModelError, match="skeleton"):
+        DanceRuntime(model_copy, joint_names=names[::-1])
+    DanceRuntime(model_copy, joint_names=names)
+
+
+def test_corrupt_or_missing_files_are_clear_errors(model_copy):
+    meta_path = model_copy.with_suffix(".json")
+    data = bytearray(model_copy.read_bytes())
+    data[len(data) // 2:len(data) // 2 + 64] = b"\xff" * 64
+    model_copy.write_bytes(bytes(data))
+    with pytest.raises(DanceModelError, match="sha256"):
+        DanceRuntime(model_copy)
+    model_copy.write_bytes(b"not an onnx model at all")
+    import hashlib
+    meta = json.loads(meta_path.read_text())
+    meta["onnx_sha256"] = hashlib.sha256(model_copy.read_bytes()).hexdigest()
+    meta_path.write_text(json.dumps(meta))
+    with pytest.raises(DanceModelError, match="cannot load") as error:
+        DanceRuntime(model_copy)
+    assert "\n" not in str(error.value)
+    meta_path.write_text("{ truncated")
+    with pytest.raises(DanceModelError, match="corrupt dance model metadata"):
+        DanceRuntime(model_copy)
+    with pytest.raises(DanceModelError, match="not found"):
+        DanceRuntime(model_copy.with_name("absent.onnx"))
+
+
+@dataclass
+class State:
+    sample: int
+    beat: bool
+    bpm: float
+    next_beat_sample: int
+
+
+def test_beat_clock_fires_on_the_frame_that_holds_the_beat():
+    clock = BeatClock(22050)
+    hop = 256
+    states = [State(s, s == 256 * 40, 120.0, 256 * 40 + 11025 if s >= 256 * 40 else 256 * 40)
+              for s in range(256, 256 * 60, hop)]
+    clock.process(states)
+    frames = [clock.frame((k + 1) * 22050 // 25) for k in range(17)]
+    fired = [k for k, f in enumerate(frames) if f.fired]
+    assert fired == [(256 * 40) * 25 // 22050]  # the frame whose boundary first passes the beat
+    assert frames[-1].period_s == pytest.approx(0.5)
+    assert 0.0 <= frames[fired[0]].phase < 0.1
+
+
+def click_track(path: Path, seconds: float = 8.0, bpm: float = 120.0, rate: int = 22050) -> int:
+    t = np.arange(int(seconds * rate)) / rate
+    signal = 0.05 * np.sin(2 * np.pi * 220 * t)
+    for beat in np.arange(0.25, seconds, 60 / bpm):
+        i = int(beat * rate)
+        signal[i:i + 400] += 0.8 * np.exp(-np.arange(len(signal[i:i + 400])) / 60.0)
+    sf.write(str(path), signal.astype(np.float32), rate)
+    return len(signal)
+
+
+def run_generate(*args):
+    return subprocess.run([sys.executable, "-m", "models.generate", *map(str, args)], cwd=REPO,
+                          capture_output=True, text=True, timeout=120)
+
+
+def test_generate_streams_a_file_deterministically(tmp_path):
+    audio = tmp_path / "clicks.wav"
+    n = click_track(audio)
+    outs = []
+    for seed, name in ((3, "a"), (3, "b"), (4, "c")):
+        result = run_generate(audio, "--out", tmp_path / f"{name}.npy", "--seed", seed,
+                              "--style", "cha-cha=0.5,waltz=0.5")
+        assert result.returncode == 0, result.stderr
+        outs.append(np.load(tmp_path / f"{name}.npy"))
+    assert outs[0].shape == (n * 25 // 22050, 21, 3) and outs[0].dtype == np.float32
+    assert np.array_equal(outs[0], outs[1]) and not np.array_equal(outs[0], outs[2])
+    assert "beats fired" in result.stdout and " 0 beats" not in result.stdout
+
+
+def test_generate_bad_input_is_one_line_error(tmp_path):
+    result = run_generate(tmp_path / "absent.wav", "--out", tmp_path / "x.npy")
+    assert result.returncode == 2 and result.stderr.strip().count("\n") == 0
+    assert result.stderr.startswith("error:")
+    audio = tmp_path / "clicks.wav"
+    click_track(audio, seconds=2.0)
+    result = run_generate(audio, "--out", tmp_path / "x.npy", "--style", "polka")
+    assert result.returncode == 2 and "unknown style" in result.stderr
+    result = run_generate(audio, "--out", tmp_path / "x.npy", "--fps", "30")
+    assert result.returncode == 2 and "fps" in result.stderr

@@ -1,0 +1,70 @@
+"""Metric sanity on real dances: FID of a set against itself is 0, a frozen pose is flagged, a
+time-shifted dance loses beat alignment, fixed-skeleton output has no bone-length error."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import shared_path
+
+from models import metrics as M
+from realtime.pose import decode, encode, load_skeleton, mean_link_lengths
+
+
+@pytest.fixture(scope="module")
+def dances():
+    out = []
+    for dance in ("C_6", "R_9", "W_24", "T_2"):
+        motion = np.load(shared_path("data", "tang2018", "motion", f"{dance}.npy"))
+        beats = np.loadtxt(shared_path("data", "tang2018", "beats", f"{dance}.txt"))
+        out.append((motion, beats))
+    return out
+
+
+def test_fid_of_real_against_itself_is_zero_and_against_frozen_is_large(dances):
+    clips = [c for motion, _ in dances for c in M.clips(motion)]
+    k = np.stack([M.kinetic_features(c) for c in clips])
+    g = np.stack([M.geometric_features(c) for c in clips])
+    assert M.frechet_distance(k, k) == pytest.approx(0.0, abs=1e-6)
+    assert M.frechet_distance(g, g) == pytest.approx(0.0, abs=1e-6)
+    frozen = [np.repeat(c[:1], len(c), 0) + np.random.default_rng(0).normal(0, 1e-3, c.shape)
+              for c in clips]
+    fk = np.stack([M.kinetic_features(c) for c in frozen])
+    assert M.frechet_distance(fk, k) > 50.0
+    assert M.diversity(fk, k) < 0.2 * M.diversity(k, k)
+
+
+def test_frozen_pose_is_flagged_and_real_dance_is_not(dances):
+    motion, _ = dances[0]
+    assert M.freeze_rate(motion) == 0.0
+    frozen = motion.copy()
+    frozen[500:1000] = motion[500]
+    assert 0.15 < M.freeze_rate(frozen) < 0.3  # 500 of 1931 frames
+    assert M.freeze_rate(np.repeat(motion[:1], 300, 0)) == 1.0
+
+
+def test_shifting_dances_against_their_beats_loses_bas(dances):
+    # BAS is weak per dance (a slow rumba can score higher off the beat), so compare the means
+    aligned = np.mean([M.beat_align_score(motion, beats) for motion, beats in dances])
+    shifted = np.mean([M.beat_align_score(motion, M.half_beat_shift(beats)) for motion, beats in dances])
+    moved = np.mean([M.beat_align_score(motion[int(round(12.5 * np.median(np.diff(beats)))):], beats)
+                     for motion, beats in dances])  # the dance half a beat early
+    assert shifted < 0.8 * aligned and moved < 0.8 * aligned
+
+
+def test_fixed_skeleton_output_has_no_bone_error(dances):
+    motion, _ = dances[0]
+    skeleton = load_skeleton(shared_path("data", "tang2018", "skeleton.json"))
+    skeleton = skeleton.with_lengths(mean_link_lengths([motion], skeleton))
+    lengths = np.asarray(skeleton.lengths)
+    assert M.bone_length_error(motion, skeleton.parents, lengths) > 0.03  # markers wobble
+    fk = decode(encode(motion, skeleton), skeleton)
+    assert M.bone_length_error(fk, skeleton.parents, lengths) < 1e-5
+
+
+def test_pfc_and_dominant_period_on_real_dance(dances):
+    motion, beats = dances[2]  # waltz: the motion repeats every 3 beats (the dataset README)
+    period = M.dominant_period_beats(motion, float(np.median(np.diff(beats))))
+    assert abs(period - round(period)) < 0.15 and round(period) in (3, 6)
+    still = np.repeat(motion[:1], 200, 0)
+    assert M.pfc(still) == 0.0 and M.pfc(motion) > 0.0

@@ -1,0 +1,78 @@
+"""A tiny real training run, its streaming export, and ONNX-step vs torch-sequence parity
+(500 frames, free-running rollout) for it and for every shipped model."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import REPO, shared_path
+
+torch = pytest.importorskip("torch")
+
+from models import export, train  # noqa: E402
+from models.data import load_dances, style_vector  # noqa: E402
+from models.parity import rollout_parity  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def data_dir():
+    return shared_path("data", "tang2018")
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory, data_dir):
+    run = tmp_path_factory.mktemp("run")
+    args = ["--data", str(data_dir), "--ids", "C_1,W_1", "--valid-ids", "C_6", "--max-seconds", "12",
+            "--epochs", "2", "--steps-per-epoch", "2", "--channels", "16", "--window", "100",
+            "--batch", "2", "--threads", "1", "--out", str(run)]
+    assert train.main(args) == 0
+    return run, args
+
+
+@pytest.fixture(scope="module")
+def valid_clip(data_dir):
+    return load_dances(data_dir, "valid", ids=["W_24"], max_seconds=20)[0]  # 500 frames
+
+
+def test_training_records_provenance_and_resumes(tiny_run):
+    run, args = tiny_run
+    meta = json.loads((run / "train_meta.json").read_text())
+    assert meta["command"].startswith("python -m models.train") and "--ids C_1,W_1" in meta["command"]
+    assert len(meta["data_hash"]) == 64 and meta["git_revision"]
+    assert meta["epochs_done"] == 2 and all(np.isfinite(h["valid_loss"]) for h in meta["history"])
+    assert len(meta["skeleton"]["lengths"]) == 20
+    before = torch.load(run / "checkpoint.pt", weights_only=False)["epoch"]
+    assert train.main(args[:args.index("--epochs") + 1] + ["3"] + args[args.index("--epochs") + 2:]
+                      + ["--resume"]) == 0
+    assert torch.load(run / "checkpoint.pt", weights_only=False)["epoch"] == before + 1
+
+
+def test_export_step_graph_matches_torch_over_500_frames(tiny_run, valid_clip, tmp_path):
+    run, _ = tiny_run
+    onnx_path = tmp_path / "tiny.onnx"
+    assert export.main(["--run", str(run), "--out", str(onnx_path)]) == 0
+    meta = json.loads(onnx_path.with_suffix(".json").read_text())
+    assert meta["fps"] == 25 and meta["mel"]["n_mels"] == 80 and len(meta["styles"]) == 4
+    assert len(meta["state_shapes"]) == 26  # every dilated layer's past is explicit state
+    model, _ = export.load_checkpoint(onnx_path.with_suffix(".pt"))
+    d = valid_clip
+    assert d.frames == 500
+    error = rollout_parity(model, onnx_path, d.mel, d.beat, d.fired, style_vector(d.style))
+    assert error <= 1e-4
+
+
+def shipped_models():
+    return sorted(p for p in (REPO / "models").glob("*.onnx") if not p.stem.endswith("_window"))
+
+
+@pytest.mark.parametrize("onnx_path", shipped_models(), ids=lambda p: p.name)
+def test_shipped_model_parity(onnx_path: Path, valid_clip):
+    weights = onnx_path.with_suffix(".pt")
+    assert weights.is_file(), f"{onnx_path.name} ships without its torch weights {weights.name}"
+    model, _ = export.load_checkpoint(weights)
+    d = valid_clip
+    blend = 0.5 * style_vector("waltz") + 0.5 * style_vector("tango")
+    assert rollout_parity(model, onnx_path, d.mel, d.beat, d.fired, blend) <= 1e-4
