@@ -178,7 +178,8 @@ class BeatTracker:
     def __init__(self, sample_rate: int, hop: int | None = None, *, latency_hops: float = 1.0,
                  pll_gain: float = 0.9, lock_after_s: float = 1.5, silence_db: float = -65.0,
                  beats_in_phase_comb: int = 16, tempo_every: int = 4,
-                 low_weight: float = 3.0, phase_decay: float = 0.93) -> None:
+                 low_weight: float = 3.0, phase_decay: float = 0.93,
+                 phase_margin: float = 1.3) -> None:
         if sample_rate <= 0:
             raise ValueError(f"sample rate must be positive, got {sample_rate}")
         self.sample_rate = int(sample_rate)
@@ -194,6 +195,7 @@ class BeatTracker:
         self._comb_weights = phase_decay ** self._comb_steps
         self._tempo_every = tempo_every
         self._low_weight = low_weight
+        self._phase_margin = phase_margin
         self.onsets = OnsetEnvelope(self.sample_rate, self.hop)
         self.tempo = TempoEstimator(self.frame_rate)
         # ring of the beat envelope; longer than the phase comb reaches back (beats x slowest period)
@@ -284,7 +286,7 @@ class BeatTracker:
         beat_sample: int | None = None
         if self._locked:
             if not self._corrected and now >= self._last_beat + 0.5 * period + self._latency:
-                error = self._grid_beat_near(self._last_beat, period) - self._last_beat
+                error = self._grid_beat_near(self._last_beat, period, hold=True) - self._last_beat
                 self._next_beat = self._last_beat + period + self._pll_gain * error
                 self._corrected = True
             if self._next_beat <= now:
@@ -316,7 +318,7 @@ class BeatTracker:
                                                   + 0.25 * (self._raw[(frame - 2) % size] + value))
         self._frames = frame + 1
 
-    def _grid_beat_near(self, guess: float, period: float) -> float:
+    def _grid_beat_near(self, guess: float, period: float, hold: bool = False) -> float:
         """The beat position within half a period of ``guess`` that best fits the past envelope.
 
         Scores every candidate position by a decaying comb over the envelope at 0, 1, 2, ... periods
@@ -331,4 +333,12 @@ class BeatTracker:
         frames = np.rint(teeth).astype(np.intp)
         np.minimum(frames, self._frames - 2, out=frames)  # the newest frame is not smoothed yet
         score = self._envelope[frames % self._envelope.size] @ self._comb_weights
-        return guess + offsets[int(np.argmax(score))] * self.hop
+        best = int(np.argmax(score))
+        if hold:
+            # phase hysteresis: stay near the current grid (within 1/8 beat) unless a different phase,
+            # e.g. the off-beat, fits clearly better; equal evidence must not flip the grid back and forth
+            near = np.abs(offsets) <= period_hops / 8.0
+            local = int(np.flatnonzero(near)[np.argmax(score[near])])
+            if score[best] < self._phase_margin * score[local]:
+                best = local
+        return guess + offsets[best] * self.hop
