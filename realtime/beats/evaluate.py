@@ -21,7 +21,7 @@ import mir_eval
 import numpy as np
 
 from realtime.audio import FileSource
-from realtime.beats.tracker import BeatTracker, default_hop
+from realtime.beats.tracker import BeatTracker, analysis_window, default_hop
 
 BLOCK = 1024  # samples per block handed to the trackers, like a live source
 
@@ -67,19 +67,17 @@ def track_file(path: Path, make: Callable[[int], BeatTracker] = BeatTracker) -> 
 
 
 def aubio_file(path: Path) -> np.ndarray:
-    """Online beat times (s) of raw ``aubio.tempo`` (default method, window 2 hops), the time it fired."""
+    """Online beat times (s) of raw ``aubio.tempo`` (default method, same hop and window as ours)."""
     times: list[float] = []
     tempo = None
     pending = np.zeros(0, np.float32)
-    clock = 0
     for samples, _, rate in blocks(path):
         if tempo is None:
             hop = default_hop(rate)
-            tempo = aubio.tempo("default", 2 * hop, hop, rate)
+            tempo = aubio.tempo("default", analysis_window(hop), hop, rate)
         pending = np.concatenate([pending, samples])
         while pending.size >= hop:
             chunk, pending = pending[:hop], pending[hop:]
-            clock += hop
             if tempo(chunk)[0]:
                 times.append(tempo.get_last() / rate)
     return np.asarray(times)

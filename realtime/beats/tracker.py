@@ -47,9 +47,16 @@ class BeatState:
 
 
 def default_hop(sample_rate: int) -> int:
-    """Power-of-two hop closest to 11.6 ms at this rate (256 at 22.05 kHz, 512 at 44.1/48 kHz)."""
-    target = REFERENCE_HOP * sample_rate / REFERENCE_RATE
-    return int(2 ** round(np.log2(target)))
+    """The hop of 11.6 ms at this rate (256 at 22.05 kHz, 512 at 44.1, 557 at 48 kHz).
+
+    The same hop duration at every rate keeps the analysis (and so the beats) the same at every rate.
+    """
+    return max(16, round(REFERENCE_HOP * sample_rate / REFERENCE_RATE))
+
+
+def analysis_window(hop: int) -> int:
+    """FFT window for a hop: the power of two nearest two hops (aubio's FFT takes only powers of two)."""
+    return int(2 ** round(np.log2(2 * hop)))
 
 
 class OnsetEnvelope:
@@ -57,7 +64,7 @@ class OnsetEnvelope:
 
     def __init__(self, sample_rate: int, hop: int, n_bands: int = 24, compression: float = 100.0) -> None:
         self.hop = hop
-        self.window = 2 * hop
+        self.window = analysis_window(hop)
         self._pvoc = aubio.pvoc(self.window, hop)
         self._bank = aubio.filterbank(n_bands, self.window)
         self._bank.set_mel_coeffs(float(sample_rate), 40.0, min(16000.0, sample_rate / 2.0 - 100.0))
