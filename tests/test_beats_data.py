@@ -24,7 +24,8 @@ def test_beats_dev_f_measure_beats_raw_aubio() -> None:
     assert len(clips) >= 5
     result = evaluate.evaluate_set(clips, with_aubio=True)
     ours, aubio = result["mean"]["ours"], result["mean"]["aubio"]
-    # measured 0.76 (aubio 0.49); the threshold leaves room for platform noise, not for a regression
+    # measured 0.81 (raw aubio 0.49). Two clips have beat and off-beat equally loud, so their phase is a
+    # coin flip that moves the mean by ~0.05 with any change: the threshold allows that, not a regression
     assert ours["F"] >= 0.70
     assert ours["F"] > aubio["F"] + 0.15
     assert ours["AMLt"] >= 0.70

@@ -105,6 +105,7 @@ class TempoEstimator:
         lower = np.floor(teeth).astype(np.intp)
         upper_weight = teeth - lower
         self._upper = upper_weight
+        self._beat_teeth = np.flatnonzero(TEETH % 1.0 == 0.0)  # the whole-period teeth
         # one gather + multiply + sum reads every tooth with linear interpolation between lags
         self._tooth_lags = np.concatenate([lower, lower + 1], axis=1)
         self._tooth_weights = np.concatenate([(1.0 - upper_weight) * TOOTH_WEIGHTS, upper_weight * TOOTH_WEIGHTS],
@@ -141,7 +142,7 @@ class TempoEstimator:
         if self._pushed < self._settled:
             young = np.maximum(self._pushed - self._lag_index, self.frame_rate)
             acf = acf / (1.0 - self._decay ** young)
-        comb = (np.maximum(acf[self._tooth_lags], 0.0) * self._tooth_weights).sum(axis=1)
+        comb = np.einsum("ij,ij->i", np.maximum(acf, 0.0)[self._tooth_lags], self._tooth_weights)
         score = comb * self._prior
         best = int(np.argmax(score))
         if self._state is not None:
@@ -158,13 +159,12 @@ class TempoEstimator:
             curvature = left - 2.0 * mid + right
             if curvature < 0.0:
                 offset = 0.5 * (left - right) / curvature
-        bpm = self.bpms[best] * np.exp(offset * self._log_step)
+        bpm = float(self.bpms[best]) * math.exp(offset * self._log_step)
         self.period = 60.0 * self.frame_rate / bpm
         # strength: how periodic the envelope is at the chosen beat, mean correlation at 1..4 periods
-        teeth = self._tooth_lags[best]
-        upper = self._upper[best]
-        at_teeth = acf[teeth[:TEETH.size]] * (1.0 - upper) + acf[teeth[TEETH.size:]] * upper
-        periodicity = float(at_teeth[TEETH % 1.0 == 0.0].mean())
+        lower = self._tooth_lags[best, self._beat_teeth]
+        upper = self._upper[best, self._beat_teeth]
+        periodicity = float((acf[lower] * (1.0 - upper) + acf[lower + 1] * upper).mean())
         self.strength = min(max(periodicity / acf[0], 0.0), 1.0) if acf[0] > 0.0 else 0.0
         return self.period
 
