@@ -104,7 +104,8 @@ def test_click_track_arrives_complete_in_order_and_is_tracked(live_source, tmp_p
     assert abs(states[-1].bpm - BPM) / BPM <= 0.01
     click_samples = offset + onsets
     fired = np.array([s.beat_sample for s in states if s.beat], dtype=float)
-    late = fired[fired > offset + 5 * RATE]  # after lock-on
+    # After lock-on, and while clicks play (through a break the grid keeps going, by design).
+    late = fired[(fired > offset + 5 * RATE) & (fired < click_samples[-1] + RATE * 30 / BPM)]
     assert late.size >= 8
     errors_ms = np.min(np.abs(late[:, None] - click_samples[None, :]), axis=1) / RATE * 1000
     assert np.max(errors_ms) <= 50.0
