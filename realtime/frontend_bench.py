@@ -29,6 +29,30 @@ def _demo_signal(sample_rate: int, seconds: float) -> np.ndarray:
     return (0.5 * (kick + hat + bass)).astype(np.float32)
 
 
+def mel_choice(seconds: float = 20.0) -> dict:
+    """Why the mel is numpy's FFT: cost per frame against aubio's pvoc + filterbank, at 22.05 kHz /
+    25 fps where aubio's fixed integer hop (882) works at all."""
+    import aubio
+
+    rate, hop = 22050, 882
+    signal = _demo_signal(rate, seconds)
+    mel = StreamingMel(MelConfig(rate))
+    began = time.perf_counter()
+    for i in range(0, signal.size - hop + 1, hop):
+        mel.process(signal[i:i + hop])
+    numpy_us = (time.perf_counter() - began) / mel.frames_emitted * 1e6
+    pvoc = aubio.pvoc(1024, hop)
+    bank = aubio.filterbank(80, 1024)
+    bank.set_mel_coeffs(float(rate), 0.0, 8000.0)
+    frames = 0
+    began = time.perf_counter()
+    for i in range(0, signal.size - hop + 1, hop):
+        np.log(bank(pvoc(signal[i:i + hop])) + 1e-6)
+        frames += 1
+    aubio_us = (time.perf_counter() - began) / frames * 1e6
+    return {"mel_numpy_frame_us": round(numpy_us, 1), "mel_aubio_pvoc_frame_us": round(aubio_us, 1)}
+
+
 def run(quick: bool = False, path: Path | None = None, sample_rate: int = 48000,
         block_size: int = 256, fps: int = 25) -> dict:
     """Per-block and per-video-frame cost (µs, median/p99) and the real-time factor."""
@@ -68,4 +92,5 @@ def run(quick: bool = False, path: Path | None = None, sample_rate: int = 48000,
         "frontend_frame_cost_us_p99": round(float(np.percentile(per_frame, 99)) * us, 2),
         "frontend_realtime_factor": round(signal.size / sample_rate / float(costs.sum()), 1),
         "frontend_seconds_analysed": round(signal.size / sample_rate, 1),
+        **mel_choice(10.0 if quick else 30.0),
     }
