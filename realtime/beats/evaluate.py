@@ -119,13 +119,15 @@ def markdown(results: dict[str, dict]) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--data", type=Path, default=shared_root(), help="shared data root (default ../shared)")
+    parser.add_argument("--data", type=Path, default=shared_root(),
+                        help="shared data root (default ../shared, or $CHOREO_SHARED)")
     parser.add_argument("--split", default="valid", choices=["valid", "train", "all"],
                         help="tang2018 split to score (default valid)")
     parser.add_argument("--json", type=Path, default=Path("runs/beats_eval.json"), help="where to write JSON")
     parser.add_argument("--no-aubio", action="store_true", help="skip the raw aubio baseline")
     args = parser.parse_args(argv)
-    sets = {"beats-dev": beats_dev_clips(args.data), f"tang2018 {args.split}": tang_clips(args.data, args.split)}
+    sets = {"beats-dev": beats_dev_clips(args.data),
+            f"tang2018 {args.split}": tang_clips(args.data, args.split)}
     sets = {k: v for k, v in sets.items() if v}
     if not sets:
         print(f"error: no beat data under {args.data} (set --data or CHOREO_SHARED)", file=sys.stderr)

@@ -1,4 +1,4 @@
-"""Causal online beat tracker: aubio onset envelope -> running-autocorrelation tempo -> phase-locked beat grid.
+"""Causal online beat tracker: aubio onset envelope -> running-autocorrelation tempo -> phase-locked grid.
 
 Stages (each with ``process``/``reset``, usable on a live stream or a file alike):
 
@@ -30,7 +30,8 @@ TEMPO_STEP = 0.01  # tempo candidates 1 % apart; the peak is interpolated betwee
 TEETH = np.arange(1, 9) / 2.0  # comb teeth per tempo candidate: ACF at 0.5, 1, ..., 4 periods
 # The half-period teeth only count half: they reward a beat that divides in two (most music) without
 # making a sparse pulse (clicks, a lone kick) lose to its own half tempo.
-TOOTH_WEIGHTS = np.where(TEETH % 1.0 == 0.0, 1.0, 0.5) / np.where(TEETH % 1.0 == 0.0, 1.0, 0.5).sum()
+_TOOTH_SHARE = np.where(TEETH % 1.0 == 0.0, 1.0, 0.5)
+TOOTH_WEIGHTS = _TOOTH_SHARE / _TOOTH_SHARE.sum()
 
 
 @dataclass(frozen=True)
@@ -108,8 +109,8 @@ class TempoEstimator:
         self._beat_teeth = np.flatnonzero(TEETH % 1.0 == 0.0)  # the whole-period teeth
         # one gather + multiply + sum reads every tooth with linear interpolation between lags
         self._tooth_lags = np.concatenate([lower, lower + 1], axis=1)
-        self._tooth_weights = np.concatenate([(1.0 - upper_weight) * TOOTH_WEIGHTS, upper_weight * TOOTH_WEIGHTS],
-                                             axis=1)
+        self._tooth_weights = np.concatenate(
+            [(1.0 - upper_weight) * TOOTH_WEIGHTS, upper_weight * TOOTH_WEIGHTS], axis=1)
         self._prior = np.exp(-0.5 * (np.log2(self.bpms / prior_bpm) / prior_octaves) ** 2)
         size = self.max_lag + 1
         self._history = np.zeros(2 * size)  # written twice so the last ``size`` values are one slice
@@ -230,12 +231,14 @@ class BeatTracker:
         self._corrected = True
 
     def process(self, samples: np.ndarray, start: int) -> list[BeatState]:
-        """Analyse ``samples`` (mono, any length) whose first sample sits at ``start`` on the sample clock.
+        """Analyse ``samples`` (mono float32, any length); ``start`` is the sample clock of ``samples[0]``.
 
         Returns one ``BeatState`` per completed hop. A gap in the clock is filled with silence (a dropped
         block); a jump backwards, or a gap over 2 s, starts a new stream.
         """
-        samples = np.asarray(samples, dtype=np.float32).reshape(-1)
+        samples = np.asarray(samples, dtype=np.float32)
+        if samples.ndim > 1:  # frames x channels: mix down rather than misread interleaved samples
+            samples = samples.mean(axis=1, dtype=np.float32)
         if self._clock is None:
             self._clock = int(start)
         expected = self._clock + self._filled
@@ -313,7 +316,8 @@ class BeatTracker:
         else:
             confidence = phase = 0.0
             next_beat = now + int(period)
-        return BeatState(now, fired, beat_sample, 60.0 * self.sample_rate / period, confidence, next_beat, phase)
+        bpm = 60.0 * self.sample_rate / period
+        return BeatState(now, fired, beat_sample, bpm, confidence, next_beat, phase)
 
     def _store_envelope(self, value: float) -> None:
         """Keep the beat envelope, lightly smoothed (1-2-1) so a beat one hop early or late still counts."""
@@ -332,7 +336,7 @@ class BeatTracker:
         earlier, so a single missing or extra onset cannot move the grid.
         """
         period_hops = period / self.hop
-        origin = (self._clock - self._frames * self.hop) / self.hop  # envelope frame 0 ended at origin + 1 hop
+        origin = (self._clock - self._frames * self.hop) / self.hop  # frame 0 ended at origin + 1 hop
         # envelope frame f covers samples up to (f + 1) * hop; its peak marks an onset ``latency`` earlier
         guess_frame = (guess + self._latency) / self.hop - 1.0 - origin
         offsets = np.arange(-int(np.ceil(period_hops / 2.0)), int(np.ceil(period_hops / 2.0)) + 1)
