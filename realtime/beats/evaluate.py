@@ -43,8 +43,8 @@ def tang_clips(data: Path, split: str) -> list[tuple[str, Path, Path]]:
     if not manifest.exists():
         return []
     with manifest.open() as handle:
-        rows = [r for r in csv.DictReader(handle) if split == "all" and r["split"] in ("train", "valid")
-                or r["split"] == split]
+        wanted = ("train", "valid") if split == "all" else (split,)
+        rows = [r for r in csv.DictReader(handle) if r["split"] in wanted]
     return [(r["id"], folder / "audio" / f"{r['id']}.ogg", folder / "beats" / f"{r['id']}.txt") for r in rows]
 
 
