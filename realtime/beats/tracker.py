@@ -186,7 +186,7 @@ class BeatTracker:
     def __init__(self, sample_rate: int, hop: int | None = None, *, latency_hops: float = 1.0,
                  pll_gain: float = 0.9, lock_after_s: float = 1.0, silence_db: float = -65.0,
                  beats_in_phase_comb: int = 16, tempo_every: int = 4,
-                 low_weight: float = 3.0, phase_decay: float = 0.93,
+                 low_weight: float = 1.0, phase_decay: float = 0.93,
                  phase_margin: float = 1.3) -> None:
         if sample_rate <= 0:
             raise ValueError(f"sample rate must be positive, got {sample_rate}")
