@@ -67,8 +67,10 @@ class OnsetEnvelope:
         self.hop = hop
         self.window = analysis_window(hop)
         self._pvoc = aubio.pvoc(self.window, hop)
-        self._bank = aubio.filterbank(n_bands, self.window)
-        self._bank.set_mel_coeffs(float(sample_rate), 40.0, min(16000.0, sample_rate / 2.0 - 100.0))
+        bank = aubio.filterbank(n_bands, self.window)
+        bank.set_mel_coeffs(float(sample_rate), 40.0, min(16000.0, sample_rate / 2.0 - 100.0))
+        # aubio's mel triangles, applied with numpy's matrix product (4x cheaper per hop than bank(spectrum))
+        self._mel = np.ascontiguousarray(bank.get_coeffs(), dtype=np.float32)
         self._compression = compression
         self.low_bands = LOW_BANDS
         self._previous = np.zeros(n_bands, np.float32)
@@ -78,7 +80,7 @@ class OnsetEnvelope:
 
         The low bands (kick, bass) are returned apart because they mark beats rather than off-beats.
         """
-        bands = np.log1p(self._compression * self._bank(self._pvoc(hop_samples)))
+        bands = np.log1p(self._compression * (self._mel @ self._pvoc(hop_samples).norm))
         rise = np.maximum(bands - self._previous, 0.0)
         self._previous = bands
         return float(rise.sum()), float(rise[: self.low_bands].sum())
@@ -105,12 +107,12 @@ class TempoEstimator:
         teeth = periods[:, None] * TEETH[None, :]
         lower = np.floor(teeth).astype(np.intp)
         upper_weight = teeth - lower
-        self._upper = upper_weight
-        self._beat_teeth = np.flatnonzero(TEETH % 1.0 == 0.0)  # the whole-period teeth
         # one gather + multiply + sum reads every tooth with linear interpolation between lags
         self._tooth_lags = np.concatenate([lower, lower + 1], axis=1)
         self._tooth_weights = np.concatenate(
             [(1.0 - upper_weight) * TOOTH_WEIGHTS, upper_weight * TOOTH_WEIGHTS], axis=1)
+        whole = (TEETH % 1.0 == 0.0) / np.count_nonzero(TEETH % 1.0 == 0.0)  # mean over 1..4 periods
+        self._beat_weights = np.concatenate([(1.0 - upper_weight) * whole, upper_weight * whole], axis=1)
         self._prior = np.exp(-0.5 * (np.log2(self.bpms / prior_bpm) / prior_octaves) ** 2)
         size = self.max_lag + 1
         self._history = np.zeros(2 * size)  # written twice so the last ``size`` values are one slice
@@ -163,9 +165,7 @@ class TempoEstimator:
         bpm = float(self.bpms[best]) * math.exp(offset * self._log_step)
         self.period = 60.0 * self.frame_rate / bpm
         # strength: how periodic the envelope is at the chosen beat, mean correlation at 1..4 periods
-        lower = self._tooth_lags[best, self._beat_teeth]
-        upper = self._upper[best, self._beat_teeth]
-        periodicity = float((acf[lower] * (1.0 - upper) + acf[lower + 1] * upper).mean())
+        periodicity = float(acf[self._tooth_lags[best]] @ self._beat_weights[best])
         self.strength = min(max(periodicity / acf[0], 0.0), 1.0) if acf[0] > 0.0 else 0.0
         return self.period
 
