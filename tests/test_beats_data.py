@@ -17,6 +17,7 @@ from realtime.beats import evaluate
 REPO = Path(__file__).resolve().parents[1]
 SHARED = Path(os.environ.get("CHOREO_SHARED", REPO.parent / "shared"))
 BEATS_DEV = SHARED / "data" / "beats-dev"
+TANG = SHARED / "data" / "tang2018"
 
 @pytest.mark.skipif(not BEATS_DEV.is_dir(), reason=f"shared beat data not found at {BEATS_DEV}")
 def test_beats_dev_f_measure_beats_raw_aubio() -> None:
@@ -24,11 +25,20 @@ def test_beats_dev_f_measure_beats_raw_aubio() -> None:
     assert len(clips) >= 5
     result = evaluate.evaluate_set(clips, with_aubio=True)
     ours, aubio = result["mean"]["ours"], result["mean"]["aubio"]
-    # measured 0.81 (raw aubio 0.49). Two clips have beat and off-beat equally loud, so their phase is a
+    # measured 0.84 (raw aubio 0.49). Two clips have beat and off-beat equally loud, so their phase is a
     # coin flip that moves the mean by ~0.05 with any change: the threshold allows that, not a regression
-    assert ours["F"] >= 0.70
-    assert ours["F"] > aubio["F"] + 0.15
-    assert ours["AMLt"] >= 0.70
+    assert ours["F"] >= 0.75
+    assert ours["F"] > aubio["F"] + 0.2
+    assert ours["AMLt"] >= 0.75
+
+
+@pytest.mark.skipif(not (TANG / "manifest.csv").exists(), reason=f"tang2018 data not found at {TANG}")
+def test_tang2018_valid_songs() -> None:
+    clips = evaluate.tang_clips(SHARED, "valid")
+    assert len(clips) == 5
+    result = evaluate.evaluate_set(clips, with_aubio=False)
+    assert result["mean"]["ours"]["F"] >= 0.85  # measured 0.92 (raw aubio 0.70)
+
 
 def run_cli(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "realtime.beats", *args], cwd=REPO, capture_output=True,
@@ -66,3 +76,8 @@ def test_cli_rejects_bad_input_with_one_line(tmp_path: Path) -> None:
         assert result.stdout == ""
         lines = result.stderr.strip().splitlines()
         assert len(lines) == 1 and lines[0].startswith("error:")
+
+
+def test_evaluate_without_data_says_so(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    assert evaluate.main(["--data", str(tmp_path), "--json", str(tmp_path / "out.json")]) == 2
+    assert "no beat data" in capsys.readouterr().err
