@@ -9,9 +9,13 @@ Stages (each with ``process``/``reset``, usable on a live stream or a file alike
   eighth-note grid. Weighted by a wide log-Gaussian dance-tempo prior (the octave choice), with
   sub-state interpolation (no BPM bias) and hysteresis against octave flips.
 * ``BeatTracker``    a beat grid that is predicted ahead of time and fires when the sample clock reaches the
-  predicted beat; half a beat after each beat it re-estimates the phase from a comb over the last beats of
-  the envelope and pulls the next beat towards it (a PLL), so it keeps time through breaks and fills beats
+  predicted beat; half a beat after each beat it re-estimates the phase from a comb over the last 16 beats
+  of the envelope (low bands counted twice) and pulls the next beat towards it (a PLL). A different phase
+  (e.g. the off-beat) must fit 1.3x better to take over. So it keeps time through breaks and fills beats
   the envelope misses. Confidence falls to 0 within about a second of silence and no beats fire then.
+
+Causal: a beat is reported in the hop that contains its predicted time (at most one hop late), with that
+time on the sample clock. The hop is 11.6 ms at every sample rate.
 """
 
 from __future__ import annotations
