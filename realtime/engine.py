@@ -82,6 +82,7 @@ class Engine:
         self.state = ControlState()
         initial = parse_style(style, runtime.styles)
         self.state.weights = {name: float(w) for name, w in zip(runtime.styles, initial)}
+        self.state.seed = runtime.seed
         self._seen_resets = 0
         self.sinks = list(sinks or [])
         self.stats = EngineStats()
@@ -199,7 +200,7 @@ class Engine:
         if self.control is None:
             return
         self.state.update(self.control.poll())
-        if self.state.resets != self._seen_resets:
-            self._seen_resets = self.state.resets
+        if self.state.resets != self._seen_resets or self.state.seed != self.runtime.seed:
+            self._seen_resets = self.state.resets  # a reset or a new seed: start a new dance
             self.runtime.reset(seed=self.state.seed)
             self.stats.resets += 1
