@@ -199,7 +199,12 @@ class CDHCDancer(nn.Module):
         return [(1, c, (k - 1) * d) for d in dilations]
 
     def step(self, prev_pose, mel, beat, style, fired, anchor_valid, anchor_in, states):
-        """One frame, batch 1: inputs [1, F]; returns (pose raw [1, 64], anchor_z [1, 64], states)."""
+        """One frame, batch 1: inputs [1, F].
+
+        Returns (pose raw [1, 64], anchor in force (z) [1, 64], this frame's generator proposal (z)
+        [1, 64], states). With fired = 1 the proposal is latched; the runtime may instead pass its
+        own anchor_in with fired = 0.
+        """
         n_enc = len(self.config.encoder_dilations)
         col = lambda x: x[:, :, None]
         e_skel, s_skel = self.skeleton_encoder.step(col(self.normalise(prev_pose)), states[:n_enc])
@@ -214,7 +219,7 @@ class CDHCDancer(nn.Module):
             x, state = block.step(x, state)
             s_dec.append(state)
         pose = self.denormalise(self.head(x)[:, :, 0])
-        return pose, anchor, s_skel + s_audio + s_dec
+        return pose, anchor, generated, s_skel + s_audio + s_dec
 
     def receptive_field(self) -> int:
         k = self.config.kernel

@@ -100,21 +100,27 @@ def retrieval_dance(target_mel, style, train, width: int = 100, blend: int = 8) 
     return np.concatenate([motion, np.repeat(motion[-1:], tail, 0)]) if tail > 0 else motion
 
 
-def generate_rows(runtime_on, runtime_off, items, seed: int) -> dict[str, list[dict]]:
-    """items: dicts with audio, beats, style, frames. Rows: model, no anchors, other song."""
-    rows = {"model (anchors)": [], "model, no anchors": [], "model fed another song": []}
+MODEL_ROW = "model (bank anchors)"
+
+
+def generate_rows(runtimes: dict, items, seed: int) -> dict[str, list[dict]]:
+    """items: dicts with audio, beats, style, frames. Rows: the model with each anchor mode, and
+    the default model fed the next item's song (scored against this item's beats)."""
+    rows: dict[str, list[dict]] = {}
     for i, item in enumerate(items):
         other = items[(i + 1) % len(items)]
-        for name, runtime, audio in (("model (anchors)", runtime_on, item["audio"]),
-                                     ("model, no anchors", runtime_off, item["audio"]),
-                                     ("model fed another song", runtime_on, other["audio"])):
+        plan = [(MODEL_ROW, runtimes["bank"], item["audio"]),
+                ("model (generated anchors)", runtimes["generated"], item["audio"]),
+                ("model, no anchors", runtimes["off"], item["audio"]),
+                ("model fed another song", runtimes["bank"], other["audio"])]
+        for name, runtime, audio in plan:
             poses, _ = dance_to_audio(audio, runtime, item["style"], seed, max_frames=item["frames"])
             if len(poses) < item["frames"]:  # a shorter other song: keep dancing to it looped
                 more, _ = dance_to_audio(audio, runtime, item["style"], seed + 1,
                                          max_frames=item["frames"] - len(poses))
                 more[..., [0, 2]] += poses[-1:, :1, [0, 2]] - more[:1, :1, [0, 2]]
                 poses = np.concatenate([poses, more])
-            rows[name].append({"positions": poses, "beats": item["beats"]})
+            rows.setdefault(name, []).append({"positions": poses, "beats": item["beats"]})
     return rows
 
 
@@ -179,8 +185,9 @@ def main(argv=None) -> int:
     model_path = Path(args.model)
     try:
         root = resolve_data_dir(args.data)
-        runtime_on = DanceRuntime(model_path, anchors=True)
-        runtime_off = DanceRuntime(model_path, anchors=False)
+        runtimes = {mode: DanceRuntime(model_path, anchor_mode=mode)
+                    for mode in ("bank", "generated", "off")}
+        runtime_on = runtimes["bank"]
         train = load_dances(root, "train")
         valid = load_dances(root, "valid")
     except (DataMissing, DanceModelError) as error:
@@ -206,7 +213,7 @@ def main(argv=None) -> int:
                                           "beats": d.beats} for d in valid],
             "nearest-neighbour retrieval by music": [
                 {"positions": retrieval_dance(d.mel, d.style, train), "beats": d.beats} for d in valid]}
-    rows.update(generate_rows(runtime_on, runtime_off, items, args.seed))
+    rows.update(generate_rows(runtimes, items, args.seed))
     table = {name: summarise(dances, ref_k, ref_g, skeleton) for name, dances in rows.items()}
     results["sets"]["valid"] = {"reference": "valid ground-truth clips", "rows": table}
     markdown = [markdown_table(table, f"Valid split ({len(valid)} dances, {len(ref_clips)} clips of "
@@ -233,7 +240,7 @@ def main(argv=None) -> int:
                        "mean pose (+1 mm jitter)": [
                            {"positions": mean_pose_dance(train, skeleton, it["frames"], rng),
                             "beats": it["beats"]} for it in items]}
-        folder_rows.update(generate_rows(runtime_on, runtime_off, items, args.seed))
+        folder_rows.update(generate_rows(runtimes, items, args.seed))
         folder_table = {n: summarise(d, tr_k, tr_g, skeleton) for n, d in folder_rows.items()}
         results["sets"][str(folder)] = {"reference": "train ground-truth clips",
                                         "styles": "cycled over files", "rows": folder_table}
@@ -265,9 +272,9 @@ def main(argv=None) -> int:
     if not args.no_store:
         meta_path = model_path.with_suffix(".json")
         meta = json.loads(meta_path.read_text())
-        meta["metrics"] = {"valid": table.get("model (anchors)"), "long_run": results.get("long_run"),
+        meta["metrics"] = {"valid": table.get(MODEL_ROW), "long_run": results.get("long_run"),
                            "bench": results["bench"], "evaluation": out.name}
-        meta_path.write_text(json.dumps(meta, indent=1))
+        meta_path.write_text(json.dumps(meta, separators=(",", ":")))
     print("\n\n".join(markdown))
     print(f"\nwrote {out} and {md_path} in {results['evaluation_wall_s']} s")
     return 0

@@ -15,16 +15,19 @@ import json
 import sys
 from pathlib import Path
 
+import numpy as np
 import torch
 from torch import nn
 
 from models.cdhc import CDHCConfig, CDHCDancer
+from models.data import DataMissing, read_manifest, resolve_data_dir
 from realtime.mel import MelConfig
-from realtime.pose import FEATURES, Skeleton
+from realtime.pose import FEATURES, Skeleton, encode
 
 FORMAT = "choreo-dance-step-v1"
 STEP_INPUTS = ("prev_pose", "mel", "beat", "style", "fired", "anchor_valid", "anchor_in")
-STEP_OUTPUTS = ("pose", "anchor_out")
+STEP_OUTPUTS = ("pose", "anchor_out", "anchor_proposal")
+BANK_PER_STYLE = 64
 
 
 class StepGraph(nn.Module):
@@ -33,9 +36,9 @@ class StepGraph(nn.Module):
         self.model = model
 
     def forward(self, prev_pose, mel, beat, style, fired, anchor_valid, anchor_in, *states):
-        pose, anchor, new = self.model.step(prev_pose, mel, beat, style, fired, anchor_valid,
-                                            anchor_in, list(states))
-        return (pose, anchor, *new)
+        pose, anchor, proposal, new = self.model.step(prev_pose, mel, beat, style, fired,
+                                                      anchor_valid, anchor_in, list(states))
+        return (pose, anchor, proposal, *new)
 
 
 class WindowGraph(nn.Module):
@@ -95,6 +98,33 @@ def export_window(model: CDHCDancer, path: Path, frames: int) -> None:
                       dynamic_axes={n: {1: "frames"} for n in names})
 
 
+def anchor_bank(model: CDHCDancer, meta: dict, data: str | None, seed: int) -> dict:
+    """Real beat poses per style from the training dances, normalised like the model's anchors.
+
+    The generator's proposal is a regression to the mean; the runtime snaps it to one of these
+    real key poses so the dance keeps its amplitude (see realtime.dance.runtime).
+    """
+    root = resolve_data_dir(data)
+    skeleton = Skeleton.from_dict(meta["skeleton"])
+    styles = {row["id"]: row["style"] for row in read_manifest(root)}
+    rng = np.random.default_rng(seed)
+    mean, std = model.pose_mean.numpy(), model.pose_std.numpy()
+    pools: dict[str, list[np.ndarray]] = {}
+    for dance_id in meta["train_ids"]:
+        positions = np.load(root / "motion" / f"{dance_id}.npy")
+        features = encode(positions, skeleton)
+        beats = np.loadtxt(root / "beats" / f"{dance_id}.txt", ndmin=1)
+        frames = np.round(beats * meta["fps"]).astype(int)
+        frames = frames[(frames > 0) & (frames < len(features))]
+        pools.setdefault(styles[dance_id], []).append((features[frames] - mean) / std)
+    bank = {}
+    for style, parts in pools.items():
+        poses = np.concatenate(parts)
+        pick = rng.choice(len(poses), size=min(BANK_PER_STYLE, len(poses)), replace=False)
+        bank[style] = np.round(poses[np.sort(pick)], 3).tolist()
+    return bank
+
+
 def sha256(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
@@ -107,7 +137,7 @@ def metadata(model: CDHCDancer, meta: dict, onnx_path: Path, checkpoint: Path) -
             "inputs": list(STEP_INPUTS), "outputs": list(STEP_OUTPUTS),
             "state_shapes": [list(s) for s in model.state_shapes()],
             "receptive_field_frames": model.receptive_field(), "parameters": meta["parameters"],
-            "seed_poses": meta["seed_poses"], "data_hash": meta["data_hash"],
+            "seed_poses": {k: np.round(v, 5).tolist() for k, v in meta["seed_poses"].items()}, "data_hash": meta["data_hash"],
             "train_command": meta["command"], "git_revision": meta["git_revision"],
             "train_time_s": meta.get("train_time_s"), "epochs_trained": meta.get("epochs_done"),
             "train_ids": meta["train_ids"], "valid_ids": meta["valid_ids"],
@@ -120,6 +150,8 @@ def main(argv=None) -> int:
     p.add_argument("--checkpoint", default="checkpoint.pt", help="file in the run folder")
     p.add_argument("--out", default="models/cdhc.onnx")
     p.add_argument("--window", type=int, default=0, help="also export a whole-window graph")
+    p.add_argument("--data", default=None, help="Tang 2018 folder for the anchor bank")
+    p.add_argument("--seed", type=int, default=0, help="seed for the anchor-bank sample")
     args = p.parse_args(argv)
     checkpoint = Path(args.run) / args.checkpoint
     if not checkpoint.is_file():
@@ -135,12 +167,17 @@ def main(argv=None) -> int:
     out.parent.mkdir(parents=True, exist_ok=True)
     export_step(model, out)
     info = metadata(model, meta, out, checkpoint)
+    try:
+        info["anchor_bank"] = anchor_bank(model, meta, args.data, args.seed)
+    except DataMissing as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
     json_path = out.with_suffix(".json")
     if json_path.is_file():  # keep metrics measured on an earlier export of the same weights
         old = json.loads(json_path.read_text())
         if old.get("onnx_sha256") == info["onnx_sha256"]:
             info["metrics"] = old.get("metrics", {})
-    json_path.write_text(json.dumps(info, indent=1))
+    json_path.write_text(json.dumps(info, separators=(",", ":")))  # compact: it holds the bank
     # the torch weights travel with the ONNX so every shipped model can be parity-tested
     torch.save({"model": model.state_dict(), "meta": meta, "epoch": meta["epochs_done"]},
                out.with_suffix(".pt"))

@@ -1,8 +1,9 @@
 """ONNX step-by-step rollout vs the torch whole-sequence forward pass on the same inputs.
 
-The ONNX graph dances freely (its own poses fed back, anchors latched by the runtime); the poses it
-was fed are then replayed through the torch model in one teacher-forced pass. Equal outputs prove
-the streamed state, the anchor latch and the export reproduce the trained network exactly.
+The ONNX graph dances freely through the runtime (its own poses fed back, anchors set by the
+runtime); the poses it was fed and the anchors in force are then replayed through the torch model
+in one pass. Equal outputs prove the streamed state and the export reproduce the trained network.
+In "generated" anchor mode the graph's own latch is also checked against torch's `latch`.
 """
 
 from __future__ import annotations
@@ -12,25 +13,31 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from models.cdhc import CDHCDancer, anchor_valid_mask
+from models.cdhc import CDHCDancer, anchor_valid_mask, latch
 from realtime.dance.runtime import BeatPhase, DanceRuntime
 
 
 def rollout_parity(model: CDHCDancer, onnx_path: Path, mel: np.ndarray, beat: np.ndarray,
-                   fired: np.ndarray, style: np.ndarray) -> float:
-    """Max |ONNX - torch| over all pose features of len(mel) frames."""
-    runtime = DanceRuntime(onnx_path)
-    fed, produced = [], []
+                   fired: np.ndarray, style: np.ndarray, anchor_mode: str = "bank") -> float:
+    """Max |ONNX - torch| over all pose features (and latched anchors) of len(mel) frames."""
+    runtime = DanceRuntime(onnx_path, anchor_mode=anchor_mode)
+    fed, produced, anchors, valid = [], [], [], []
     for k in range(len(mel)):
         fed_pose = runtime._prev if runtime._prev is not None else runtime._seed_pose(style)
         fed.append(fed_pose[0].copy())
         runtime.step(mel[k], BeatPhase(bool(fired[k]), float(beat[k, 2]), float(beat[k, 3])), style)
         produced.append(runtime.features.copy())
+        anchors.append(runtime.anchor_in_force[0])
+        valid.append(runtime.anchor_in_force[1])
     as_tensor = lambda x: torch.from_numpy(np.asarray(x, np.float32)[None])
-    fired_t = as_tensor(fired)
+    styles = as_tensor(np.repeat(style[None], len(mel), 0))
     with torch.no_grad():
-        pred, _ = model(as_tensor(fed), as_tensor(mel), as_tensor(beat),
-                        as_tensor(np.repeat(style[None], len(mel), 0)), fired_t,
-                        anchor_valid_mask(fired_t))
-        torch_pose = model.denormalise(pred)[0].numpy()
-    return float(np.abs(torch_pose - np.asarray(produced)).max())
+        pred, generated = model(as_tensor(fed), as_tensor(mel), as_tensor(beat), styles,
+                                as_tensor(fired), as_tensor(valid), latched_anchor=as_tensor(anchors))
+        error = float(np.abs(model.denormalise(pred)[0].numpy() - np.asarray(produced)).max())
+        if anchor_mode == "generated":
+            fired_t = as_tensor(fired)
+            own = latch(generated, fired_t)[0].numpy()
+            error = max(error, float(np.abs(own - np.asarray(anchors)).max()))
+            assert np.array_equal(anchor_valid_mask(fired_t)[0].numpy(), np.asarray(valid))
+    return error

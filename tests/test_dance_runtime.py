@@ -63,11 +63,21 @@ def test_styles_blend_and_switch_while_dancing():
 
 
 def test_anchors_change_the_dance_only_after_a_beat():
-    on, off = DanceRuntime(anchors=True), DanceRuntime(anchors=False)
-    a = dance(on, 60, "tango", fire_every=24, first_beat=10)
-    b = dance(off, 60, "tango", fire_every=24, first_beat=10)
-    assert np.array_equal(a[:10], b[:10])  # no anchor exists before the first beat
-    assert not np.allclose(a[10:], b[10:], atol=1e-4)
+    runs = {mode: dance(DanceRuntime(anchor_mode=mode), 60, "tango", fire_every=24, first_beat=10)
+            for mode in ("bank", "generated", "off")}
+    for mode in ("bank", "generated"):
+        assert np.array_equal(runs[mode][:10], runs["off"][:10])  # no anchor before the first beat
+        assert not np.allclose(runs[mode][10:], runs["off"][10:], atol=1e-4)
+    assert not np.allclose(runs["bank"][10:], runs["generated"][10:], atol=1e-4)
+
+
+def test_bank_anchors_are_real_key_poses_of_the_chosen_style():
+    runtime = DanceRuntime()
+    dance(runtime, 30, "rumba", fire_every=12, first_beat=5)
+    anchor, valid = runtime.anchor_in_force
+    assert valid == 1.0
+    bank = np.asarray(runtime.meta["anchor_bank"]["rumba"], np.float32)
+    assert np.abs(bank - anchor).sum(1).min() == 0.0
 
 
 def test_metadata_mismatches_are_one_line_errors(model_copy):

@@ -50,18 +50,20 @@ def test_training_records_provenance_and_resumes(tiny_run):
     assert torch.load(run / "checkpoint.pt", weights_only=False)["epoch"] == before + 1
 
 
-def test_export_step_graph_matches_torch_over_500_frames(tiny_run, valid_clip, tmp_path):
+def test_export_step_graph_matches_torch_over_500_frames(tiny_run, valid_clip, tmp_path, data_dir):
     run, _ = tiny_run
     onnx_path = tmp_path / "tiny.onnx"
-    assert export.main(["--run", str(run), "--out", str(onnx_path)]) == 0
+    assert export.main(["--run", str(run), "--out", str(onnx_path), "--data", str(data_dir)]) == 0
     meta = json.loads(onnx_path.with_suffix(".json").read_text())
     assert meta["fps"] == 25 and meta["mel"]["n_mels"] == 80 and len(meta["styles"]) == 4
     assert len(meta["state_shapes"]) == 26  # every dilated layer's past is explicit state
+    assert set(meta["anchor_bank"]) == {"cha-cha", "waltz"}  # the styles it was trained on
     model, _ = export.load_checkpoint(onnx_path.with_suffix(".pt"))
     d = valid_clip
     assert d.frames == 500
-    error = rollout_parity(model, onnx_path, d.mel, d.beat, d.fired, style_vector(d.style))
-    assert error <= 1e-4
+    for mode in ("bank", "generated"):
+        error = rollout_parity(model, onnx_path, d.mel, d.beat, d.fired, style_vector(d.style), mode)
+        assert error <= 1e-4, mode
 
 
 def shipped_models():
@@ -75,4 +77,5 @@ def test_shipped_model_parity(onnx_path: Path, valid_clip):
     model, _ = export.load_checkpoint(weights)
     d = valid_clip
     blend = 0.5 * style_vector("waltz") + 0.5 * style_vector("tango")
-    assert rollout_parity(model, onnx_path, d.mel, d.beat, d.fired, blend) <= 1e-4
+    for mode in ("bank", "generated"):
+        assert rollout_parity(model, onnx_path, d.mel, d.beat, d.fired, blend, mode) <= 1e-4, mode

@@ -3,6 +3,13 @@
 One `step` per video frame: a mel frame, the beat phase at the end of that frame and the style
 weights go in; the pose for this frame (world metres, skeleton.json order) comes out. This class is
 the only thing the live show talks to; it needs numpy and onnxruntime only.
+
+Anchors: when a beat fires, the network's anchor generator has proposed the pose for the next beat
+(from the poses danced, the music heard and the style). A regressor's proposal is a blur of the
+possible key poses, and a dance steered to blurs barely moves, so by default ("bank") the runtime
+snaps the proposal to one of the few real beat poses nearest to it, from a bank of training beat
+poses shipped in the metadata (style drawn by the style weights; choice seeded). "generated" uses
+the raw proposal, "off" never sets an anchor (the ablations in models.evaluate).
 """
 
 from __future__ import annotations
@@ -20,6 +27,9 @@ from realtime.pose import FEATURES, RootIntegrator, Skeleton
 
 FORMAT = "choreo-dance-step-v1"
 DEFAULT_MODEL = Path(__file__).resolve().parents[2] / "models" / "cdhc.onnx"
+ANCHOR_MODES = ("bank", "generated", "off")
+BANK_CHOICES = 4          # snap to one of the 4 bank poses nearest the proposal
+MATCH_DIMS = FEATURES - 3  # compare link directions + height, not the instantaneous root motion
 
 
 class DanceModelError(RuntimeError):
@@ -98,7 +108,9 @@ class DanceRuntime:
 
     def __init__(self, model_path: str | Path = DEFAULT_MODEL, fps: int = 25,
                  mel_config: MelConfig | None = None, joint_names: list[str] | None = None,
-                 anchors: bool = True, seed: int = 0) -> None:
+                 anchor_mode: str = "bank", seed: int = 0) -> None:
+        if anchor_mode not in ANCHOR_MODES:
+            raise ValueError(f"anchor mode must be one of {', '.join(ANCHOR_MODES)}")
         self.model_path = Path(model_path)
         self.meta = load_metadata(self.model_path)
         mel_config = mel_config or MelConfig(sample_rate=22050, fps=fps)
@@ -122,7 +134,11 @@ class DanceRuntime:
                 len(self._state_names) != len(self.meta["state_shapes"]):
             raise DanceModelError(f"dance model {self.model_path} inputs do not match its metadata")
         self._output_names = [o.name for o in self.session.get_outputs()]
-        self.anchors = anchors
+        self.anchor_mode = anchor_mode
+        self._bank = {name: np.asarray(poses, np.float32)
+                      for name, poses in self.meta.get("anchor_bank", {}).items() if poses}
+        if anchor_mode == "bank" and not self._bank:
+            raise DanceModelError(f"dance model {self.model_path} has no anchor bank in its metadata")
         self.seed = seed
         self.recoveries = 0
         self.reset()
@@ -134,6 +150,8 @@ class DanceRuntime:
         self._states = [np.zeros(s, np.float32) for s in self.meta["state_shapes"]]
         self._anchor = np.zeros((1, FEATURES), np.float32)
         self._anchor_valid = np.zeros((1, 1), np.float32)
+        self._proposal = np.zeros((1, FEATURES), np.float32)
+        self._rng = np.random.default_rng(self.seed)
         self._prev = None
         self._integrator = RootIntegrator(self.skeleton)
         self.frame = 0
@@ -147,6 +165,17 @@ class DanceRuntime:
         pose[FEATURES - 3:] = 0.0  # start standing still: no velocity, no turn
         return pose[None]
 
+    def _snap(self, proposal: np.ndarray, style: np.ndarray) -> np.ndarray:
+        """A real beat pose near the proposal, from a style drawn by the style weights."""
+        names = [n for n in self.styles if n in self._bank]
+        weights = np.array([style[self.styles.index(n)] for n in names], np.float64)
+        name = names[self._rng.choice(len(names), p=weights / weights.sum())] \
+            if weights.sum() > 0 else names[0]
+        bank = self._bank[name]
+        distance = np.abs(bank[:, :MATCH_DIMS] - proposal[:, :MATCH_DIMS]).sum(1)
+        nearest = np.argsort(distance)[:BANK_CHOICES]
+        return bank[nearest[self._rng.integers(len(nearest))]][None].copy()
+
     def step(self, mel_frame: np.ndarray, beat: BeatPhase,
              style_weights: np.ndarray | str | dict | None = None) -> np.ndarray:
         """One video frame -> pose [21, 3] float32 (metres, y up, skeleton.json order)."""
@@ -155,9 +184,12 @@ class DanceRuntime:
             and style_weights.shape == (len(self.styles),)) else style_weights
         if self._prev is None:
             self._prev = self._seed_pose(style)
-        fired = bool(beat.fired) and self.anchors
+        fired = bool(beat.fired) and self.anchor_mode != "off"
         if fired:
             self._anchor_valid[:] = 1.0
+            if self.anchor_mode == "bank":
+                self._anchor = self._snap(self._proposal, style)
+                fired = False  # the graph keeps our anchor instead of latching its proposal
         phase = float(np.clip(beat.phase, 0.0, 1.0))
         period = float(np.clip(beat.period_s, 0.2, 2.0))
         beat_vec = np.array([[np.sin(2 * np.pi * phase), np.cos(2 * np.pi * phase), phase, period]],
@@ -168,7 +200,7 @@ class DanceRuntime:
                  "anchor_valid": self._anchor_valid, "anchor_in": self._anchor}
         feeds.update(zip(self._state_names, self._states))
         outputs = self.session.run(self._output_names, feeds)
-        pose, anchor, states = outputs[0], outputs[1], outputs[2:]
+        pose, anchor, self._proposal, states = outputs[0], outputs[1], outputs[2], outputs[3:]
         if not np.all(np.isfinite(pose)):  # keep the show going: restart the dance in place
             self.recoveries += 1
             xz, theta = self._integrator.xz, self._integrator.theta
@@ -179,5 +211,6 @@ class DanceRuntime:
         else:
             self._anchor, self._states, self._prev = anchor, states, pose
         self.features = pose[0]
+        self.anchor_in_force = (self._anchor[0].copy(), float(self._anchor_valid[0, 0]))
         self.frame += 1
         return self._integrator.process(pose[0])
