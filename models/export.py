@@ -121,7 +121,7 @@ def anchor_bank(model: CDHCDancer, meta: dict, data: str | None, seed: int) -> d
     for style, parts in pools.items():
         poses = np.concatenate(parts)
         pick = rng.choice(len(poses), size=min(BANK_PER_STYLE, len(poses)), replace=False)
-        bank[style] = np.round(poses[np.sort(pick)], 3).tolist()
+        bank[style] = np.round(poses[np.sort(pick)].astype(np.float64), 3).tolist()
     return bank
 
 
@@ -137,7 +137,9 @@ def metadata(model: CDHCDancer, meta: dict, onnx_path: Path, checkpoint: Path) -
             "inputs": list(STEP_INPUTS), "outputs": list(STEP_OUTPUTS),
             "state_shapes": [list(s) for s in model.state_shapes()],
             "receptive_field_frames": model.receptive_field(), "parameters": meta["parameters"],
-            "seed_poses": {k: np.round(v, 5).tolist() for k, v in meta["seed_poses"].items()}, "data_hash": meta["data_hash"],
+            "seed_poses": {k: np.round(np.asarray(v, np.float64), 5).tolist()
+                           for k, v in meta["seed_poses"].items()},
+            "data_hash": meta["data_hash"],
             "train_command": meta["command"], "git_revision": meta["git_revision"],
             "train_time_s": meta.get("train_time_s"), "epochs_trained": meta.get("epochs_done"),
             "train_ids": meta["train_ids"], "valid_ids": meta["valid_ids"],
