@@ -140,7 +140,9 @@ def metadata(model: CDHCDancer, meta: dict, onnx_path: Path, checkpoint: Path) -
             "seed_poses": {k: np.round(np.asarray(v, np.float64), 5).tolist()
                            for k, v in meta["seed_poses"].items()},
             "data_hash": meta["data_hash"],
-            "train_command": meta["command"], "git_revision": meta["git_revision"],
+            "train_command": meta["command"],
+            "train_commands": meta.get("commands", [meta["command"]]),
+            "git_revision": meta["git_revision"],
             "train_time_s": meta.get("train_time_s"), "epochs_trained": meta.get("epochs_done"),
             "train_ids": meta["train_ids"], "valid_ids": meta["valid_ids"],
             "checkpoint": str(checkpoint), "metrics": {}}

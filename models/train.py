@@ -230,18 +230,20 @@ def main(argv=None) -> int:
     frames = sum(d.frames for d in train)
     steps = args.steps_per_epoch or max(1, math.ceil(frames / (sampler.window * args.batch)))
     total_steps = steps * args.epochs
-    start_epoch, history, best, elapsed = 0, [], math.inf, 0.0
+    start_epoch, history, best, elapsed, earlier = 0, [], math.inf, 0.0, []
     if args.resume and checkpoint_path.exists():
         state = torch.load(checkpoint_path, weights_only=False)
         model.load_state_dict(state["model"])
         optimiser.load_state_dict(state["optimiser"])
         start_epoch, history, best = state["epoch"], state["history"], state["best"]
         elapsed = state["elapsed_s"]
+        earlier = state["meta"].get("commands", [state["meta"]["command"]])
         rng.bit_generator.state = state["rng"]
         torch.set_rng_state(state["torch_rng"])
         print(f"resumed at epoch {start_epoch}")
     meta = {"arch": args.arch, "config": model.config.to_dict(), "skeleton": skeleton.to_dict(),
             "styles": list(STYLES), "fps": 25, "data_hash": data_hash(root), "command": command,
+            "commands": earlier + [command],
             "git_revision": git_revision(), "train_ids": [d.id for d in train],
             "valid_ids": [d.id for d in valid], "train_frames": frames, "args": vars(args),
             "seed_poses": seed_poses(train, 4, np.random.default_rng(args.seed)),
