@@ -17,7 +17,7 @@ if command -v Xvfb >/dev/null; then
 fi
 
 if command -v jackd >/dev/null; then
-  export JACK_DEFAULT_SERVER="choreo-test-$$"
+  export JACK_DEFAULT_SERVER="choreo-test-$$" JACK_NO_START_SERVER=1
   jackd --no-realtime -n "$JACK_DEFAULT_SERVER" -d dummy -r 48000 -p 256 -C 2 -P 2 >"$tmp/jackd.log" 2>&1 &
   pids+=($!)
   jack_wait -w -t 10 >/dev/null 2>&1 || { echo "warning: jackd did not start:" >&2; cat "$tmp/jackd.log" >&2; }
