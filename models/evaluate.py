@@ -159,6 +159,21 @@ def long_run(runtime, audio_paths: list[Path], minutes: float, style: str, seed:
             "generation_wall_s": round(seconds, 1)}
 
 
+NOTES = """Definitions (21 marker joints, 25 fps, 20 s clips): FID_k on AIST++ kinetic features (per
+joint mean horizontal and vertical kinetic energy and mean acceleration magnitude: 63-d); FID_g on 32
+boolean Mueller-style relations defined on our joints in the body heading frame (models/metrics.py,
+GEOMETRIC_NAMES), averaged over time; both z-scored with the reference set. Div = mean pairwise
+distance in the same units. BAS = Bailando's variant (sigmas 5 and 3 frames at 60 fps scaled to 2.08
+and 1.25 frames), music beats from the dataset / the folder's .beats; "BAS ½-beat" = the same motion
+scored against beats moved by half a beat (the control: a dance that follows the beat loses score
+there). PFC = EDGE's foot-contact score (m/frame). skate = fraction of floor-contact frames (foot
+< 10 cm) whose foot slides > 0.3 m/s. bone err = mean relative link-length deviation from the fixed
+skeleton. freeze = fraction of 2 s windows with mean joint speed < 1 cm/s. ACF period = lag of the
+highest autocorrelation peak of body-frame joint motion, in beats (real ballroom: 2 cha-cha/rumba,
+3 waltz, 6 tango); "ACF ≈ int" = fraction of dances whose period is within 0.15 of a whole beat
+count."""
+
+
 def markdown_table(rows: dict[str, dict], title: str) -> str:
     cols = ["FID_k", "FID_g", "Div_k", "Div_g", "BAS", "BAS_half_beat_shift", "PFC", "foot_skating",
             "bone_length_error", "freeze_rate", "mean_joint_speed", "acf_period_beats_median",
@@ -266,6 +281,7 @@ def main(argv=None) -> int:
     results["bench"] = bench(quick=False, model_path=model_path)
     results["evaluation_wall_s"] = round(time.time() - began, 1)
     out = Path(args.out) if args.out else model_path.with_name(model_path.stem + "_eval.json")
+    markdown.append(NOTES)
     out.write_text(json.dumps(results, indent=1))
     md_path = out.with_suffix(".md")
     md_path.write_text("\n\n".join(markdown) + "\n")
