@@ -90,7 +90,7 @@ class JackPlayer:
     Knowing that frame time lets a benchmark say exactly when a click entered the capture device.
     """
 
-    def __init__(self, signal: np.ndarray, name: str = "choreo-player") -> None:
+    def __init__(self, signal: np.ndarray, name: str = "choreo-player", loops: int = 1) -> None:
         import jack  # JACK-Client: a dev/bench dependency, not needed by the show
 
         self._jack = jack
@@ -99,6 +99,7 @@ class JackPlayer:
         self.signal = np.ascontiguousarray(signal, dtype=np.float32)
         self.port = self.client.outports.register("out")
         self.position = 0
+        self.total = self.signal.size * loops  # samples to play (the signal repeats `loops` times)
         self.start_frame: int | None = None  # JACK frame time at which sample 0 was played
         self.done = threading.Event()
         self._armed = False
@@ -111,11 +112,15 @@ class JackPlayer:
             return
         if self.start_frame is None:
             self.start_frame = self.client.last_frame_time
-        chunk = self.signal[self.position:self.position + frames]
-        buffer[:chunk.size] = chunk
-        buffer[chunk.size:] = 0.0
-        self.position += chunk.size
-        if self.position >= self.signal.size:
+        filled = 0
+        while filled < frames and self.position < self.total:
+            at = self.position % self.signal.size
+            chunk = self.signal[at:at + min(frames - filled, self.total - self.position)]
+            buffer[filled:filled + chunk.size] = chunk
+            filled += chunk.size
+            self.position += chunk.size
+        buffer[filled:] = 0.0
+        if self.position >= self.total:
             self.done.set()
 
     def play(self, targets: list[str]) -> None:

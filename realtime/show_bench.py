@@ -120,7 +120,7 @@ class ClickPlayer(JackPlayer):
         if self.start_frame is None:
             return
         offset = (-before) % self.period
-        if before < self.signal.size and offset < frames:
+        if before < self.total and offset < frames:
             self.click_times.append(now + offset / self.sample_rate)
 
 
@@ -182,7 +182,7 @@ def soak(minutes: float, server: JackServer) -> dict:
     thread = threading.Thread(target=on_one_core, args=(engine.run,), daemon=True)
     thread.start()
     loop = demo_groove(server.sample_rate, 60.0)
-    player = JackPlayer(np.tile(loop, int(np.ceil(minutes))), name="choreo-soak")
+    player = JackPlayer(loop, name="choreo-soak", loops=int(np.ceil(minutes)))
     player.play(ports[-1:])
     rss_samples = []
     end = time.monotonic() + minutes * 60
