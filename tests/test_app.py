@@ -27,7 +27,7 @@ APP = REPO / "app.py"
 def model() -> Path:
     from realtime.dance import DEFAULT_MODEL
 
-    path = Path(os.environ.get("CHOREO_TEST_MODEL", DEFAULT_MODEL))
+    path = Path(os.environ.get("CHOREO_TEST_MODEL") or DEFAULT_MODEL)
     if not path.is_file():
         pytest.skip(f"no dance model at {path}")
     return path

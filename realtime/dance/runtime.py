@@ -23,7 +23,7 @@ import numpy as np
 import onnxruntime as ort
 
 from realtime.mel import MelConfig
-from realtime.pose import FEATURES, RootIntegrator, Skeleton
+from realtime.pose import FEATURES, HEIGHT, TURN, UNIT_SLICE, VELOCITY, RootIntegrator, Skeleton
 
 FORMAT = "choreo-dance-step-v1"
 DEFAULT_MODEL = Path(__file__).resolve().parents[2] / "models" / "cdhc.onnx"
@@ -156,6 +156,25 @@ class DanceRuntime:
         self._integrator = RootIntegrator(self.skeleton)
         self.frame = 0
         self.features = np.zeros(FEATURES, np.float32)
+        self._centre: np.ndarray | None = None
+
+    ENERGY_CENTRE_FRAMES = 25  # the pose energy scales around: a running mean over about 1 s
+
+    def _energised(self, features: np.ndarray, energy: float) -> np.ndarray:
+        """Scale the motion around its running centre (bone directions, pelvis height, travel and
+        turn). Output only: the model is fed back its own poses, so its dynamics are unchanged; FK
+        renormalises the bone vectors, so bone lengths stay exact."""
+        if self._centre is None:
+            self._centre = features.astype(np.float64)
+        self._centre += (features - self._centre) / self.ENERGY_CENTRE_FRAMES
+        if energy == 1.0:
+            return features
+        out = features.copy()
+        for part in (UNIT_SLICE, slice(HEIGHT, HEIGHT + 1)):
+            out[part] = self._centre[part] + energy * (features[part] - self._centre[part])
+        out[VELOCITY] = energy * features[VELOCITY]
+        out[TURN] = energy * features[TURN]
+        return out
 
     def _seed_pose(self, style: np.ndarray) -> np.ndarray:
         poses = self.meta["seed_poses"]
@@ -177,8 +196,10 @@ class DanceRuntime:
         return bank[nearest[self._rng.integers(len(nearest))]][None].copy()
 
     def step(self, mel_frame: np.ndarray, beat: BeatPhase,
-             style_weights: np.ndarray | str | dict | None = None) -> np.ndarray:
-        """One video frame -> pose [21, 3] float32 (metres, y up, skeleton.json order)."""
+             style_weights: np.ndarray | str | dict | None = None, energy: float = 1.0) -> np.ndarray:
+        """One video frame -> pose [21, 3] float32 (metres, y up, skeleton.json order).
+
+        `energy` (0..2, 1 = as trained) scales how far the output moves from its running centre."""
         style = parse_style(style_weights, self.styles) if not (
             isinstance(style_weights, np.ndarray) and style_weights.dtype == np.float32
             and style_weights.shape == (len(self.styles),)) else style_weights
@@ -213,4 +234,4 @@ class DanceRuntime:
         self.features = pose[0]
         self.anchor_in_force = (self._anchor[0].copy(), float(self._anchor_valid[0, 0]))
         self.frame += 1
-        return self._integrator.process(pose[0])
+        return self._integrator.process(self._energised(pose[0], float(np.clip(energy, 0.0, 2.0))))
