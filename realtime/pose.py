@@ -15,6 +15,7 @@ Feature layout per frame (FEATURES = 64):
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -180,17 +181,23 @@ class RootIntegrator:
         self._started = False
 
     def process(self, features: np.ndarray) -> np.ndarray:
-        """One feature frame [64] -> world positions [21, 3] float32."""
+        """One feature frame [64] -> world positions [21, 3] float32.
+
+        Per-frame scalars use `math` (numpy's small-array overhead was a third of a frame's cost)."""
         f = np.asarray(features, dtype=np.float64)
         if self._started:
-            velocity = np.array([f[VELOCITY][0], 0.0, f[VELOCITY][1]])
-            step = rotation_y(np.asarray(self.theta)) @ velocity
-            self.xz = self.xz + step[[0, 2]]
-            self.theta = float(wrap_angle(self.theta + f[TURN]))
+            c, s = math.cos(self.theta), math.sin(self.theta)
+            vx, vz = float(f[VELOCITY.start]), float(f[VELOCITY.start + 1])
+            self.xz = self.xz + np.array([c * vx + s * vz, -s * vx + c * vz])  # rotation_y(theta) @ v
+            self.theta = (self.theta + float(f[TURN]) + math.pi) % (2 * math.pi) - math.pi
         self._started = True
+        c, s = math.cos(self.theta), math.sin(self.theta)
+        to_world_t = np.array([[c, 0.0, -s], [0.0, 1.0, 0.0], [s, 0.0, c]])  # rotation_y(theta).T
         body = body_positions(f, self._lengths, self._ancestry)
-        world = body @ rotation_y(np.asarray(self.theta)).T
-        world = world + np.array([self.xz[0], f[HEIGHT], self.xz[1]])
+        world = body @ to_world_t
+        world[:, 0] += self.xz[0]
+        world[:, 1] += f[HEIGHT]
+        world[:, 2] += self.xz[1]
         return world.astype(np.float32)
 
 
