@@ -6,7 +6,8 @@ Adaptations (stated in the evaluation table):
 - FID_g: 32 boolean Mueller-style relations defined on our 21 marker joints (list in
   GEOMETRIC_NAMES), in the body heading frame, thresholds in units of the upper-arm length;
   averaged over time. AIST++'s own 32 relations name SMPL joints we do not have.
-- Both z-scored with the reference (real) set's mean/std, then the Frechet distance.
+- Both z-scored with the reference (real) set's mean/std, then the Frechet distance; dimensions
+  constant in the reference are dropped (two relations never occur in the real valid clips).
 - BAS (Bailando): smoothing sigma 5 frames and match sigma 3 frames at 60 fps -> 2.08 and 1.25
   frames at 25 fps.
 - PFC (EDGE): root acceleration (up clamped >= 0, normalised by its max) x min horizontal speed of
@@ -111,10 +112,18 @@ def geometric_features(positions: np.ndarray, fps: int = FPS) -> np.ndarray:
     return geometric_relations(positions, fps).mean(0)
 
 
+def _zscore(features: np.ndarray, reference: np.ndarray):
+    """Both sets z-scored with the reference's mean/std, dropping dimensions that are constant in
+    the reference (e.g. a relation real dancers never show): dividing by their ~0 std would let one
+    such dimension dominate the distance."""
+    mean, std = reference.mean(0), reference.std(0)
+    keep = std > 1e-6
+    return (features[:, keep] - mean[keep]) / std[keep], (reference[:, keep] - mean[keep]) / std[keep]
+
+
 def frechet_distance(features: np.ndarray, reference: np.ndarray) -> float:
     """FID between two feature sets [N, D], both z-scored with the reference's mean/std."""
-    mean, std = reference.mean(0), reference.std(0) + 1e-8
-    a, b = (features - mean) / std, (reference - mean) / std
+    a, b = _zscore(features, reference)
     mu_a, mu_b = a.mean(0), b.mean(0)
     cov_a, cov_b = np.cov(a, rowvar=False), np.cov(b, rowvar=False)
     with warnings.catch_warnings():  # few clips in many dims: singular products are expected
@@ -126,8 +135,7 @@ def frechet_distance(features: np.ndarray, reference: np.ndarray) -> float:
 
 def diversity(features: np.ndarray, reference: np.ndarray) -> float:
     """Mean pairwise Euclidean distance between clips, in the reference's z-scored units."""
-    mean, std = reference.mean(0), reference.std(0) + 1e-8
-    z = (features - mean) / std
+    z, _ = _zscore(features, reference)
     if len(z) < 2:
         return float("nan")
     d = np.linalg.norm(z[:, None] - z[None], axis=-1)
