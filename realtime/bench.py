@@ -70,8 +70,10 @@ def main(argv: list[str] | None = None) -> int:
         started = time.perf_counter()
         if name == "show":  # pins its own engine thread; jackd and the capture process run free
             result[name] = available[name](args.quick, args.soak_minutes)
+        elif name == "render":  # llvmpipe rasterises on every core, as it does in the show
+            result[name] = available[name](args.quick)
         else:
-            os.sched_setaffinity(0, {max(everything)})  # one core, as the show's engine gets
+            os.sched_setaffinity(0, {min(everything)})  # one core, as the show's engine gets
             result[name] = available[name](args.quick)
             os.sched_setaffinity(0, everything)
         result[name]["suite_seconds"] = round(time.perf_counter() - started, 1)
