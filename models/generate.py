@@ -3,8 +3,8 @@
 `python -m models.generate AUDIO --out poses.npy [--model models/cdhc.onnx --style waltz|cha-cha=0.5,waltz=0.5
  --seed 0 --fps 25 --anchors bank|generated|off]`
 
-FileSource (realtime=False) -> StreamingMel + BeatTracker -> BeatClock -> DanceRuntime, one pose per
-video frame from t = 0: float32 [frames, 21, 3], metres, y up, skeleton.json joint order.
+FileSource (realtime=False) -> the show's Engine (StreamingMel + BeatTracker -> BeatClock ->
+DanceRuntime), one pose per video frame from t = 0: float32 [frames, 21, 3], metres, y up, skeleton.json joint order.
 Deterministic for a given seed (the seed picks the starting pose).
 """
 
@@ -17,36 +17,44 @@ from pathlib import Path
 import numpy as np
 
 from realtime.audio import AudioInputError, FileSource
-from realtime.beats.tracker import BeatTracker
-from realtime.dance import DEFAULT_MODEL, BeatClock, DanceModelError, DanceRuntime, parse_style
-from realtime.mel import MelConfig, StreamingMel
+from realtime.dance import DEFAULT_MODEL, DanceModelError, DanceRuntime
+from realtime.engine import Engine, ShowFrame
+
+
+class _PoseCollector:
+    """Engine sink keeping the poses (up to `limit`) and the frames on which a beat fired."""
+
+    def __init__(self, limit: int | None, stop) -> None:
+        self.limit, self._stop = limit, stop
+        self.poses: list[np.ndarray] = []
+        self.fired: list[int] = []
+
+    def process(self, frame: ShowFrame) -> None:
+        if self.limit is not None and len(self.poses) >= self.limit:
+            return
+        if frame.beat_index is not None:
+            self.fired.append(frame.index)
+        self.poses.append(frame.pose)
+        if self.limit is not None and len(self.poses) >= self.limit:
+            self._stop()
 
 
 def dance_to_audio(audio: str | Path, runtime: DanceRuntime, style, seed: int = 0,
                    block_size: int = 1024, max_frames: int | None = None) -> tuple[np.ndarray, list]:
-    """Poses [frames, 21, 3] and the beat frames the online tracker fired."""
+    """Poses [frames, 21, 3] and the frames on which the online tracker fired a beat, danced by
+    the show's own engine (the one pipeline), as fast as it goes."""
     source = FileSource(audio, block_size=block_size, realtime=False)
-    config = MelConfig(sample_rate=source.sample_rate, fps=runtime.meta["fps"])
-    mel = StreamingMel(config)
-    tracker = BeatTracker(source.sample_rate)
-    clock = BeatClock(source.sample_rate)
-    weights = parse_style(style, runtime.styles)
     runtime.reset(seed)
-    poses, fired = [], []
-    while (block := source.read()) is not None:
-        frames = mel.process(block.samples)
-        clock.process(tracker.process(block.samples, block.start))
-        for frame in frames:
-            k = len(poses)
-            beat = clock.frame(config.boundary(k))
-            if beat.fired:
-                fired.append(k)
-            poses.append(runtime.step(frame, beat, weights))
-            if max_frames is not None and len(poses) >= max_frames:
-                return np.stack(poses), fired
-    if not poses:
-        return np.zeros((0, 21, 3), np.float32), fired
-    return np.stack(poses).astype(np.float32), fired
+    engine = Engine(source, runtime, fps=runtime.meta["fps"], style=style)
+    collector = _PoseCollector(max_frames, engine.stop)
+    engine.sinks.append(collector)
+    try:
+        engine.run()
+    finally:
+        source.close()
+    if not collector.poses:
+        return np.zeros((0, 21, 3), np.float32), collector.fired
+    return np.stack(collector.poses).astype(np.float32), collector.fired
 
 
 def main(argv=None) -> int:
