@@ -160,7 +160,8 @@ class Engine:
 
     def _emit(self, index: int, mel_frame: np.ndarray, beat: BeatPhase, idle: bool, began: float) -> None:
         self._apply_control()
-        weights = np.array([self.state.blend[name] for name in self.runtime.styles], np.float32)
+        blend = self.state.blend
+        weights = np.array([blend[name] for name in self.runtime.styles], np.float32)
         pose = self.runtime.step(mel_frame, beat, weights, energy=self.state.energy)
         if self.state.hold and self._held_pose is not None:
             pose = self._held_pose

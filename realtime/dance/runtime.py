@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -211,9 +212,9 @@ class DanceRuntime:
             if self.anchor_mode == "bank":
                 self._anchor = self._snap(self._proposal, style)
                 fired = False  # the graph keeps our anchor instead of latching its proposal
-        phase = float(np.clip(beat.phase, 0.0, 1.0))
-        period = float(np.clip(beat.period_s, 0.2, 2.0))
-        beat_vec = np.array([[np.sin(2 * np.pi * phase), np.cos(2 * np.pi * phase), phase, period]],
+        phase = min(max(float(beat.phase), 0.0), 1.0)  # scalars: math, not numpy (per-frame cost)
+        period = min(max(float(beat.period_s), 0.2), 2.0)
+        beat_vec = np.array([[math.sin(2 * math.pi * phase), math.cos(2 * math.pi * phase), phase, period]],
                             np.float32)
         feeds = {"prev_pose": self._prev, "mel": np.asarray(mel_frame, np.float32).reshape(1, -1),
                  "beat": beat_vec, "style": style.reshape(1, -1).astype(np.float32),
@@ -234,4 +235,4 @@ class DanceRuntime:
         self.features = pose[0]
         self.anchor_in_force = (self._anchor[0].copy(), float(self._anchor_valid[0, 0]))
         self.frame += 1
-        return self._integrator.process(self._energised(pose[0], float(np.clip(energy, 0.0, 2.0))))
+        return self._integrator.process(self._energised(pose[0], min(max(float(energy), 0.0), 2.0)))
