@@ -21,7 +21,9 @@ from pathlib import Path
 
 import numpy as np
 
-N_LINKS = 20
+from realtime.skeleton import BONES, JOINT_NAMES, PARENTS
+
+N_LINKS = len(PARENTS) - 1
 UNIT_SLICE = slice(0, 3 * N_LINKS)
 HEIGHT = 3 * N_LINKS
 VELOCITY = slice(HEIGHT + 1, HEIGHT + 3)
@@ -31,11 +33,15 @@ FEATURES = HEIGHT + 4
 
 @dataclass(frozen=True)
 class Skeleton:
-    """Joint names, tree and drawing bones of skeleton.json, plus the fixed link lengths."""
+    """Joint names, tree and drawing bones of skeleton.json, plus the fixed link lengths.
 
-    joint_names: tuple[str, ...]
-    parents: tuple[int, ...]
-    bones: tuple[tuple[int, int], ...]
+    The defaults are the canonical table of `realtime.skeleton`, so `Skeleton(lengths=...)` needs
+    no data set; a dataset's skeleton.json or a model's metadata can still supply all fields.
+    """
+
+    joint_names: tuple[str, ...] = JOINT_NAMES
+    parents: tuple[int, ...] = PARENTS
+    bones: tuple[tuple[int, int], ...] = BONES
     lengths: tuple[float, ...] | None = None  # link length of joint j (j >= 1) to its parent, metres
 
     def __post_init__(self) -> None:

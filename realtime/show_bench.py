@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import os
 import resource
-import socket
 import threading
 import time
 
@@ -22,7 +21,7 @@ from realtime.engine import Engine, ShowFrame
 from realtime.groove import demo_groove, demo_groove_wav
 from realtime.jackd import JackPlayer, JackServer, capture_ports
 from realtime.mel import MelConfig
-from realtime.osc.codec import decode_packet
+from realtime.osc.peer import RecordingPeer
 from realtime.osc.sender import OscFeed
 from realtime.outputs import OscSink
 
@@ -63,34 +62,14 @@ def replay(seconds: float = 180.0) -> dict:
             **_percentiles(engine.stats.frame_costs_us, "replay_frame_cost", "us")}
 
 
-class FrameListener:
-    """A UDP OSC listener noting when each frame's first bundle arrives (monotonic seconds)."""
-
-    def __init__(self) -> None:
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(("127.0.0.1", 0))
-        self.sock.settimeout(0.2)
-        self.port = self.sock.getsockname()[1]
-        self.arrivals: dict[int, float] = {}
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-        self._thread.start()
-
-    def _run(self) -> None:
-        while not self._stop.is_set():
-            try:
-                data = self.sock.recv(65536)
-            except TimeoutError:
-                continue
-            arrived = time.monotonic()
-            for message in decode_packet(data):
-                if message.address.endswith("/frame"):
-                    self.arrivals.setdefault(int(message.args[0]), arrived)
-
-    def close(self) -> None:
-        self._stop.set()
-        self._thread.join()
-        self.sock.close()
+def frame_arrivals(peer: RecordingPeer) -> dict[int, float]:
+    """When each frame's first bundle reached the peer (monotonic seconds), by frame index."""
+    arrivals: dict[int, float] = {}
+    for arrived, messages in peer.packets:
+        for message in messages:
+            if message.address.endswith("/frame"):
+                arrivals.setdefault(int(message.args[0]), arrived)
+    return arrivals
 
 
 class FrameLog:
@@ -129,7 +108,7 @@ def live(seconds: float, server: JackServer) -> dict:
     interval = 1.0
     source = LiveSource(device="system", sample_rate=server.sample_rate, block_size=server.period)
     ports = [p for p in capture_ports() if p.endswith(":in_0")]
-    listener = FrameListener()
+    listener = RecordingPeer()
     runtime = DanceRuntime(MODEL[0], fps=FPS, mel_config=MelConfig(source.sample_rate, FPS))
     feed = OscFeed([f"127.0.0.1:{listener.port}"])
     log = FrameLog()
@@ -152,10 +131,11 @@ def live(seconds: float, server: JackServer) -> dict:
     indices = sorted(log.levels)
     threshold = float(np.median(list(log.levels.values()))) + 5.0  # ~22 dB above the silence
     loud = [i for i in indices if log.levels[i] > threshold and log.levels.get(i - 1, threshold) <= threshold]
+    arrivals = frame_arrivals(listener)
     latencies = []
     for click_time, frame in zip(player.click_times, loud):
-        if frame in listener.arrivals:
-            latencies.append((listener.arrivals[frame] - click_time) * 1000)
+        if frame in arrivals:
+            latencies.append((arrivals[frame] - click_time) * 1000)
     stats = engine.stats
     return {"live_seconds": seconds, "clicks": len(player.click_times), "clicks_matched": len(latencies),
             **_percentiles(latencies, "audio_to_osc_latency", "ms"),

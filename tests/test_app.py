@@ -8,7 +8,6 @@ import signal
 import socket
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -17,7 +16,7 @@ import pytest
 import soundfile as sf
 
 from realtime.groove import demo_groove, groove_section
-from realtime.osc.codec import decode_packet
+from realtime.osc.peer import RecordingPeer
 
 REPO = Path(__file__).resolve().parents[1]
 APP = REPO / "app.py"
@@ -45,34 +44,6 @@ def groove_file(tmp_path_factory) -> Path:
     audio = groove_section(124.0, 7, 44100, np.random.default_rng(0))[:12 * 44100]
     sf.write(str(path), (0.5 * audio / np.abs(audio).max()).astype(np.float32), 44100)
     return path
-
-
-class Listener:
-    """A UDP OSC peer collecting every message (address, args)."""
-
-    def __init__(self) -> None:
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(("127.0.0.1", 0))
-        self.sock.settimeout(0.2)
-        self.port = self.sock.getsockname()[1]
-        self.messages: list = []
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-        self._thread.start()
-
-    def _run(self) -> None:
-        while not self._stop.is_set():
-            try:
-                data = self.sock.recv(65536)
-            except TimeoutError:
-                continue
-            self.messages.extend(decode_packet(data))
-
-    def close(self) -> list:
-        self._stop.set()
-        self._thread.join()
-        self.sock.close()
-        return self.messages
 
 
 def test_version_and_help() -> None:
@@ -119,12 +90,13 @@ def test_bad_config_and_corrupt_model(tmp_path: Path, groove_file: Path, model: 
 
 
 def test_file_replay_writes_outputs_and_streams_osc(tmp_path: Path, groove_file: Path, model: Path) -> None:
-    listener = Listener()
+    listener = RecordingPeer()
     config = tmp_path / "show.toml"  # every flag settable in the config file
     config.write_text(f'input = "{groove_file}"\nfast = true\nheadless = true\nstyle = "waltz"\n'
                       f'osc = ["127.0.0.1:{listener.port}"]\ncontrol-port = 0\nmodel = "{model}"\n')
     done = run_app("--config", str(config), "--out", str(tmp_path / "out"))
-    messages = listener.close()
+    listener.close()
+    messages = listener.messages()
     assert done.returncode == 0, done.stderr
     poses = np.load(tmp_path / "out" / "poses.npy")
     assert poses.shape == (300, 21, 3) and poses.dtype == np.float32 and np.isfinite(poses).all()
@@ -187,7 +159,7 @@ def test_bad_samples_do_not_stop_the_show(tmp_path: Path, model: Path) -> None:
 
 
 def test_control_messages_apply_and_floods_are_counted(tmp_path: Path, groove_file: Path, model: Path) -> None:
-    listener = Listener()
+    listener = RecordingPeer()
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
         probe.bind(("127.0.0.1", 0))
         control_port = probe.getsockname()[1]
@@ -205,7 +177,8 @@ def test_control_messages_apply_and_floods_are_counted(tmp_path: Path, groove_fi
     time.sleep(1.5)
     process.send_signal(signal.SIGINT)
     stdout, stderr = process.communicate(timeout=30)
-    messages = listener.close()
+    listener.close()
+    messages = listener.messages()
     assert process.returncode == 0, stderr
     styles = [m.args[0] for m in messages if m.address == "/choreo/style"]
     assert styles[0] != "tango" and styles[-1] == "tango"

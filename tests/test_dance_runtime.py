@@ -17,6 +17,7 @@ from conftest import REPO
 
 from realtime.dance import DEFAULT_MODEL, BeatClock, BeatPhase, DanceModelError, DanceRuntime, parse_style
 from realtime.pose import link_vectors
+from realtime.skeleton import JOINT_NAMES
 
 
 @pytest.fixture()
@@ -95,7 +96,7 @@ def test_metadata_mismatches_are_one_line_errors(model_copy):
     names = list(meta["skeleton"]["joint_names"])
     with pytest.raises(DanceModelError, match="skeleton"):
         DanceRuntime(model_copy, joint_names=names[::-1])
-    DanceRuntime(model_copy, joint_names=names)
+    DanceRuntime(model_copy, joint_names=list(JOINT_NAMES))  # the order the OSC feed and renderer use
 
 
 def test_corrupt_or_missing_files_are_clear_errors(model_copy):

@@ -1,28 +1,17 @@
 """The address table, packet sizes, wire format (checked with python-osc's parser) and quaternions."""
 from __future__ import annotations
 
-import json
-
 import numpy as np
 import pytest
 from pythonosc.osc_bundle import OscBundle
 from pythonosc.osc_message import OscMessage
 from pythonosc.osc_message_builder import OscMessageBuilder
 
-from osc_support import motion_files, shared_dir
+from osc_support import motion_files
 from realtime.osc.codec import (NTP_UNIX_OFFSET, OscDecodeError, decode_packet, encode_message, ntp_timetag,
                                 pack_bundles, unix_time)
 from realtime.osc.schema import (BONE_JOINTS, JOINT_NAMES, MAX_PACKET_BYTES, N_JOINTS, PARENTS, REST_DIRECTIONS,
                                  SCHEMAS, STYLES, BeatEvent, FeedFrame, bone_quaternions, make_schema, rotate)
-
-
-def test_joint_table_matches_skeleton_json() -> None:
-    path = shared_dir() / "data" / "tang2018" / "skeleton.json"
-    if not path.is_file():
-        pytest.skip(f"{path} absent (set CHOREO_SHARED to the shared folder)")
-    skeleton = json.loads(path.read_text())
-    assert list(JOINT_NAMES) == skeleton["joint_names"]
-    assert list(PARENTS) == skeleton["parents"]
 
 
 def flatten(packet: bytes) -> list[OscMessage]:

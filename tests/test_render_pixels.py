@@ -8,10 +8,11 @@ from conftest import shared_path
 from realtime.render.camera import CameraRig
 from realtime.render.headless import HeadlessCanvas
 from realtime.render.renderer import DanceScene, SkeletonRenderer
-from realtime.render.skeleton import BONES, JOINT_NAMES, bone_side
+from realtime.render.skeleton import bone_side
 from realtime.render.style import RenderStyle
 from realtime.render.synthetic import rest_pose
 from realtime.render.timeline import BeatPulse, PoseTimeline
+from realtime.skeleton import BONES, JOINT_NAMES
 
 SIZE = (640, 360)
 STYLE = RenderStyle()

@@ -5,9 +5,9 @@ Everything a stage tool sees over OSC is defined in this file: `FEED_ADDRESSES` 
 only code that turns a `FeedFrame` into bytes. `P` is the prefix (default `/choreo`).
 
 Units and frames: positions in metres, y up, right-handed, joint order of skeleton.json
-(`JOINT_NAMES`). Time in seconds since the stream started. Every packet is ≤ `MAX_PACKET_BYTES`;
-a frame that needs more is split into several bundles with the same timetag, each opening with
-`P/frame` so the parts can be matched.
+(`JOINT_NAMES`, the table in `realtime.skeleton`). Time in seconds since the stream started.
+Every packet is ≤ `MAX_PACKET_BYTES`; a frame that needs more is split into several bundles with
+the same timetag, each opening with `P/frame` so the parts can be matched.
 
 Orientations (optional, `orientations=True`): one unit quaternion per bone, (x, y, z, w) order,
 in world axes. Bone k is the one ending at joint k (k = 1..20, parent from `PARENTS`). The
@@ -25,20 +25,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from realtime.osc.codec import FloatMessage, encode_message, osc_string, pack_bundles
+from realtime.skeleton import JOINT_NAMES, N_JOINTS, PARENTS
 
 MAX_PACKET_BYTES = 1200
 DEFAULT_PREFIX = "/choreo"
 
-# skeleton.json order (tests check this against ../shared/data/tang2018/skeleton.json).
-JOINT_NAMES: tuple[str, ...] = (
-    "pelvis", "spine", "head",
-    "L_shoulder", "L_elbow", "L_forearm", "L_hand",
-    "R_shoulder", "R_elbow", "R_forearm", "R_hand",
-    "L_hip", "L_knee", "L_ankle", "L_heel", "L_toe",
-    "R_hip", "R_knee", "R_ankle", "R_heel", "R_toe",
-)
-PARENTS: tuple[int, ...] = (-1, 0, 1, 1, 3, 4, 5, 1, 7, 8, 9, 0, 11, 12, 13, 13, 0, 16, 17, 18, 18)
-N_JOINTS = len(JOINT_NAMES)
 STYLES: tuple[str, ...] = ("cha-cha", "rumba", "tango", "waltz")
 
 _UP, _DOWN, _LEFT, _RIGHT, _FORWARD, _BACK = (0, 1, 0), (0, -1, 0), (1, 0, 0), (-1, 0, 0), (0, 0, 1), (0, 0, -1)

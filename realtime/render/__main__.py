@@ -13,9 +13,10 @@ from pathlib import Path
 
 import numpy as np
 
+from realtime.skeleton import JOINT_NAMES
+
 from .camera import CameraRig
 from .export import render_poses
-from .skeleton import JOINT_NAMES
 from .style import RenderStyle
 
 

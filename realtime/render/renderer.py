@@ -7,8 +7,10 @@ from importlib import resources
 import moderngl
 import numpy as np
 
+from realtime.skeleton import BONES, JOINT_NAMES
+
 from .camera import Camera, CameraRig
-from .skeleton import BONES, HEAD_JOINT, JOINT_NAMES, PELVIS_JOINT, bone_side
+from .skeleton import HEAD_JOINT, PELVIS_JOINT, bone_side
 from .style import RenderStyle
 from .timeline import BeatPulse, PoseTimeline
 

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 
-# Standing pose, facing +z (its left is +x), metres, joint order of skeleton.JOINT_NAMES.
+# Standing pose, facing +z (its left is +x), metres, joint order of realtime.skeleton.JOINT_NAMES.
 _REST_POSE = np.array([
     (0.00, 0.95, 0.00), (0.00, 1.25, 0.00), (0.00, 1.62, 0.00),
     (0.18, 1.42, 0.00), (0.45, 1.42, 0.00), (0.58, 1.42, 0.00), (0.72, 1.42, 0.00),
