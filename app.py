@@ -169,12 +169,13 @@ def build_show(args: argparse.Namespace) -> Show:
     from realtime.outputs import OscSink, RecorderSink, StageSink
     from realtime.recorder import ShowRecorder
     from realtime.render.style import RenderStyle
+    from realtime.skeleton import JOINT_NAMES
 
     if args.fps not in (25, 30, 60) and not 1 <= args.fps <= 240:
         raise UsageError(f"--fps {args.fps} is out of range")
     source, label, audio_path = open_source(args)
     runtime = DanceRuntime(args.model, fps=args.fps, mel_config=MelConfig(source.sample_rate, args.fps),
-                           seed=args.seed)
+                           joint_names=list(JOINT_NAMES), seed=args.seed)
     stage = StageSink(args.fps, RenderStyle().pulse_decay_s)
     sinks: list = [stage]
     targets = [t for t in (args.osc or [DEFAULT_OSC]) if t.lower() != "none"]
