@@ -145,19 +145,15 @@ def open_source(args: argparse.Namespace):
     if choice == "live":
         source = LiveSource(device=args.device, sample_rate=args.sample_rate)
         return source, f"live: {source.device_name}", None
+    # A headless render of a file has no one watching in real time: it runs as fast as it goes.
+    paced = not args.fast and not (args.headless and args.record is not None)
     if choice == "demo":
         seconds = args.duration or DEMO_SECONDS
-        source = FileSource(demo_groove_wav(44100, seconds, args.seed), block_size=block,
-                            realtime=not args.fast and not _offline(args))
+        source = FileSource(demo_groove_wav(44100, seconds, args.seed), block_size=block, realtime=paced)
         return source, "demo groove (synthesised)", None
     path = Path(choice)
-    source = FileSource(path, block_size=block, realtime=not args.fast and not _offline(args))
+    source = FileSource(path, block_size=block, realtime=paced)
     return source, f"file: {path}", path
-
-
-def _offline(args: argparse.Namespace) -> bool:
-    """A headless file render has no one watching in real time: run it as fast as it goes."""
-    return bool(args.headless) and args.record is not None and args.input not in (None, "live")
 
 
 def build_show(args: argparse.Namespace) -> Show:
@@ -327,8 +323,8 @@ def summary(result: dict, args: argparse.Namespace) -> str:
              f"{result['input_health']['nonfinite_samples']} non-finite samples"]
     if "osc" in result:
         for target in result["osc"]:
-            lines.append(f"  OSC {target['address']}: {target['packets']} packets, "
-                         f"{target['refused']} refused, {target['errors']} errors")
+            lines.append(f"  OSC {target['address']}: {target['packets']} packets sent, "
+                         f"{target['refused']} refused (no listener there), {target['errors']} send errors")
     if args.record is not None:
         lines.append(f"  video: {args.record}")
     if args.out is not None:
