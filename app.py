@@ -172,7 +172,7 @@ def build_show(args: argparse.Namespace) -> Show:
     source, label, audio_path = open_source(args)
     runtime = DanceRuntime(args.model, fps=args.fps, mel_config=MelConfig(source.sample_rate, args.fps),
                            joint_names=list(JOINT_NAMES), seed=args.seed)
-    stage = StageSink(args.fps, RenderStyle().pulse_decay_s)
+    stage = StageSink(args.fps, RenderStyle().pulse_decay_s, keep_history=args.record is not None)
     sinks: list = [stage]
     targets = [t for t in (args.osc or [DEFAULT_OSC]) if t.lower() != "none"]
     feed = None

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -53,12 +54,13 @@ class EngineStats:
     idle_frames: int = 0
     deadline_misses: int = 0
     resets: int = 0
-    frame_costs_us: list[float] = field(default_factory=list)
+    # The latest 100k frame costs (over an hour at 25 fps): bounded, so a long show stays flat.
+    frame_costs_us: deque[float] = field(default_factory=lambda: deque(maxlen=100_000))
     last_bpm: float = 0.0
     sink_errors: int = 0
 
     def cost_summary(self) -> dict:
-        costs = np.asarray(self.frame_costs_us[-100_000:] or [0.0])
+        costs = np.asarray(self.frame_costs_us or [0.0])
         return {"frame_cost_us_median": round(float(np.median(costs)), 1),
                 "frame_cost_us_p99": round(float(np.percentile(costs, 99)), 1),
                 "frame_cost_us_max": round(float(costs.max()), 1)}

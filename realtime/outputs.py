@@ -47,11 +47,12 @@ class StageSink:
     two consistent; both sides hold it only for a list insert or an interpolation.
     """
 
-    def __init__(self, fps: int, pulse_decay_s: float) -> None:
+    def __init__(self, fps: int, pulse_decay_s: float, keep_history: bool = False) -> None:
         self.timeline = PoseTimeline(fps=fps, capacity=4 * fps)
         self.pulse = BeatPulse(pulse_decay_s)
         self.lock = threading.Lock()
         self.latest_time = 0.0
+        self.keep_history = keep_history  # every pose and beat, for rendering a video afterwards
         self.all_poses: list[np.ndarray] = []
         self.beat_times: list[float] = []
 
@@ -60,6 +61,8 @@ class StageSink:
             self.timeline.push(frame.index, frame.pose)
             if frame.beat_index is not None:
                 self.pulse.on_beat(frame.time)
-                self.beat_times.append(frame.time)
+                if self.keep_history:
+                    self.beat_times.append(frame.time)
             self.latest_time = frame.time
-        self.all_poses.append(frame.pose)
+        if self.keep_history:
+            self.all_poses.append(frame.pose)

@@ -139,7 +139,7 @@ def live(seconds: float, server: JackServer) -> dict:
     stats = engine.stats
     return {"live_seconds": seconds, "clicks": len(player.click_times), "clicks_matched": len(latencies),
             **_percentiles(latencies, "audio_to_osc_latency", "ms"),
-            **_percentiles(stats.frame_costs_us[FPS:], "frame_cost", "us"),
+            **_percentiles(list(stats.frame_costs_us)[FPS:], "frame_cost", "us"),
             "deadline_misses": stats.deadline_misses, "xruns": source.health.xruns,
             "rss_mb_start": round(rss_start, 1), "rss_mb": round(rss_mb(), 1)}
 
@@ -180,7 +180,7 @@ def soak(minutes: float, server: JackServer) -> dict:
             "soak_dropouts": source.health.dropouts, "soak_rss_mb": rss_samples,
             "soak_rss_growth_mb": round(rss_samples[-1] - rss_samples[0], 1) if rss_samples else None,
             "soak_mean_joint_speed_m_s_per_minute": [round(v, 3) for v in per_minute],
-            **_percentiles(engine.stats.frame_costs_us[FPS:], "soak_frame_cost", "us")}
+            **_percentiles(list(engine.stats.frame_costs_us)[FPS:], "soak_frame_cost", "us")}
 
 
 def run(quick: bool = False, soak_minutes: float = 0.0) -> dict:
