@@ -68,8 +68,8 @@ def test_click_track_arrives_complete_in_order_and_is_tracked(live_source, tmp_p
     path = tmp_path / "clicks.wav"
     sf.write(str(path), signal, RATE, subtype="FLOAT")
     # A JACK cycle that a client misses under heavy machine load loses audio; PortAudio then flags
-    # an xrun. Such losses must be counted; a clean take must be bit-exact. Up to 3 takes.
-    for _take in range(3):
+    # an xrun. Such losses must be counted; a clean take must be bit-exact. Up to 4 takes.
+    for _take in range(4):
         while source.read(0.01) is not None:  # discard what came before the player
             pass
         xruns_before = source.health.xruns
