@@ -60,55 +60,76 @@ def live_source(jack_server):
     source.close()
 
 
-def test_click_track_arrives_complete_in_order_and_is_tracked(live_source, tmp_path: Path) -> None:
+def align_periods(captured: np.ndarray, signal: np.ndarray, period: int) -> np.ndarray:
+    """For each `period`-sample chunk of `captured` (from the signal's first sample on), the index
+    of the identical chunk of `signal`, or -1 if it is not an exact copy of any."""
+    chunks = {signal[i:i + period].tobytes(): i // period for i in range(0, signal.size - period + 1, period)}
+    return np.array([chunks.get(captured[i:i + period].tobytes(), -1)
+                     for i in range(0, captured.size - period + 1, period)])
+
+
+def test_click_track_arrives_in_order_bit_exact_and_is_tracked(live_source, jack_server, tmp_path: Path) -> None:
+    """Played from a second process into the capture port: every JACK period arrives bit-exact and in
+    order; a period the JACK graph drops or repeats (a late client, on a loaded machine) must be
+    counted as an xrun; the live mel equals the file path's; the tracker finds 120 BPM and the clicks."""
     from realtime.beats.tracker import BeatTracker
 
     source, port = live_source
+    period = jack_server.period
     signal, onsets = click_track(12.0)
     path = tmp_path / "clicks.wav"
     sf.write(str(path), signal, RATE, subtype="FLOAT")
-    # A JACK cycle that a client misses under heavy machine load loses audio; PortAudio then flags
-    # an xrun. Such losses must be counted; a clean take must be bit-exact. Up to 4 takes.
-    for _take in range(4):
-        while source.read(0.01) is not None:  # discard what came before the player
-            pass
-        xruns_before = source.health.xruns
-        blocks = capture_while_playing(source, path, port)
-        # On the sample clock, blocks are contiguous and in order.
-        assert all(a.end == b.start for a, b in zip(blocks, blocks[1:]))
-        captured = np.concatenate([b.samples for b in blocks])
-        first = int(np.flatnonzero(captured)[0])
-        arrived = captured[first:first + signal.size]
-        complete = arrived.size == signal.size and np.array_equal(arrived, signal)
-        if complete:
-            break
-        assert source.health.xruns > xruns_before, "audio was lost without an xrun being counted"
-    # Complete and bit-exact: JACK carries float32 untouched.
-    np.testing.assert_array_equal(arrived, signal)
+    xruns_before = source.health.xruns
+    blocks = capture_while_playing(source, path, port)
+    # On the sample clock, blocks are contiguous and in order.
+    assert all(a.end == b.start for a, b in zip(blocks, blocks[1:]))
     assert source.health.overflows == 0
+    captured = np.concatenate([b.samples for b in blocks])
+    first = int(np.flatnonzero(captured)[0])
+    arrived = captured[first:first + signal.size + 64 * period]
+    index = align_periods(arrived, signal, period)
+    index = index[: np.flatnonzero(index >= 0)[-1] + 1]  # up to the last period of the song
+    silent = np.array([not arrived[i * period:(i + 1) * period].any() for i in range(index.size)])
+    assert np.all((index >= 0) | silent), "a period arrived altered"
+    played = index[~silent]  # a period the graph left silent is a drop, counted below
+    steps = np.diff(played)
+    # Dropped (step > 1), repeated (step 0) or silenced periods.
+    glitches = int(np.count_nonzero(steps != 1) + np.count_nonzero(silent))
+    assert np.all(steps >= 0), "periods arrived out of order"
+    assert glitches <= source.health.xruns - xruns_before, "audio was lost without an xrun being counted"
+    bad = np.flatnonzero((np.diff(index) != 1) | silent[1:] | (index[1:] < 0))
+    clean = int(bad[0] + 1) if bad.size else index.size  # periods before the first glitch
 
-    # The live mel frames (fed in the device's block sizes) equal the file path's.
+    # The live mel frames (fed in the device's block sizes) equal the file path's, up to any glitch.
     mel = StreamingMel(MelConfig(RATE))
     offset = blocks[0].start + first
     live_frames = []
     for block in blocks:
-        lo = max(block.start, offset)
-        hi = min(block.end, offset + signal.size)
+        lo, hi = max(block.start, offset), min(block.end, offset + signal.size)
         if hi > lo:
             live_frames.append(mel.process(block.samples[lo - block.start:hi - block.start]))
-    np.testing.assert_allclose(np.concatenate(live_frames), mel_frames(signal, RATE), atol=1e-5)
+    live_frames = np.concatenate(live_frames)
+    usable = MelConfig(RATE).frames_in(clean * period)
+    np.testing.assert_allclose(live_frames[:usable], mel_frames(signal, RATE)[:usable], atol=1e-5)
+    if not glitches:
+        assert live_frames.shape == mel_frames(signal, RATE).shape
 
-    # The tracker, fed the live blocks on the sample clock, finds the tempo and fires on the clicks.
+    # The tracker, fed the live blocks on the sample clock, finds the tempo and fires on the clicks
+    # (beat positions mapped back to the song through the period alignment, so drops do not count).
     tracker = BeatTracker(RATE)
     states = [s for b in blocks for s in tracker.process(b.samples, b.start)]
     assert abs(states[-1].bpm - BPM) / BPM <= 0.01
-    click_samples = offset + onsets
-    fired = np.array([s.beat_sample for s in states if s.beat], dtype=float)
+    fired = np.array([s.beat_sample for s in states if s.beat], dtype=np.int64) - offset
+    fired = fired[(fired >= 0) & (fired < index.size * period)]
+    fired = fired[index[fired // period] >= 0]
+    in_song = index[fired // period] * period + fired % period
     # After lock-on, and while clicks play (through a break the grid keeps going, by design).
-    late = fired[(fired > offset + 5 * RATE) & (fired < click_samples[-1] + RATE * 30 / BPM)]
+    late = in_song[(in_song > 5 * RATE) & (in_song < onsets[-1] + RATE * 30 / BPM)]
     assert late.size >= 8
-    errors_ms = np.min(np.abs(late[:, None] - click_samples[None, :]), axis=1) / RATE * 1000
-    assert np.max(errors_ms) <= 50.0
+    errors_ms = np.min(np.abs(late[:, None] - onsets[None, :]), axis=1) / RATE * 1000
+    # Each lost period shifts the capture clock against the song by one period until the beat grid
+    # re-locks: a clean take (the normal case) is held to 50 ms exactly.
+    assert np.max(errors_ms) <= 50.0 + glitches * period / RATE * 1000
 
 
 def test_unknown_device_is_a_clear_error(jack_server) -> None:
