@@ -49,7 +49,7 @@ class MelConfig:
     @property
     def fft_size(self) -> int:
         """Smallest 2^a 3^b >= window: the window is zero-padded to a size pocketfft does fast
-        (48 kHz's 2229-sample window is 3 x 743, a prime factor that costs ~5x)."""
+        (48 kHz's 2229-sample window is 3 x 743, and a large prime factor makes the FFT slow)."""
         best = 1 << (self.window - 1).bit_length()
         threes = 1
         while threes < best:
