@@ -15,6 +15,7 @@ from dataclasses import asdict, dataclass, field
 import torch
 from torch import nn
 
+from models.losses import pose_losses, weighted_pose_loss
 from realtime.pose import FEATURES, N_LINKS, body_positions
 
 ENCODER_DILATIONS = (1, 3, 9, 27, 1, 3, 9, 27, 3, 3)
@@ -112,6 +113,8 @@ class Encoder(nn.Module):
 class CDHCDancer(nn.Module):
     """Skeleton encoder + audio encoder, gated fusion, anchor/style injection, CDHC decoder."""
 
+    arch = "cdhc"
+
     def __init__(self, config: CDHCConfig, pose_mean, pose_std, mel_mean, mel_std,
                  link_lengths, ancestry) -> None:
         super().__init__()
@@ -164,6 +167,14 @@ class CDHCDancer(nn.Module):
     def _condition(self, anchor_z, valid, style, beat):
         return self.condition(torch.cat([anchor_z * valid, valid, style, beat], 1))
 
+    def training_loss(self, pred_z, target) -> tuple[torch.Tensor, dict]:
+        parts = pose_losses(self, pred_z, target)
+        return weighted_pose_loss(parts), parts
+
+    def feedback(self, pred_z) -> torch.Tensor:
+        """What the dancer feeds back: its prediction (raw features)."""
+        return self.denormalise(pred_z)
+
     # -- whole sequence ------------------------------------------------------------------------
     def forward(self, prev_pose, mel, beat, style, fired, anchor_valid, teacher_anchor=None,
                 teacher_mix=None, latched_anchor=None):
@@ -193,6 +204,14 @@ class CDHCDancer(nn.Module):
         return t(self.head(x)), t(generated)
 
     # -- streaming -----------------------------------------------------------------------------
+    def step_inputs(self) -> list[tuple[str, tuple[int, ...]]]:
+        c = self.config
+        return [("prev_pose", (1, FEATURES)), ("mel", (1, c.n_mels)), ("beat", (1, c.beat_features)),
+                ("style", (1, c.n_styles)), ("fired", (1, 1)), ("anchor_valid", (1, 1)),
+                ("anchor_in", (1, FEATURES))]
+
+    step_outputs = ("pose", "anchor_out", "anchor_proposal")
+
     def state_shapes(self) -> list[tuple[int, int, int]]:
         c, k = self.config.channels, self.config.kernel
         dilations = (list(self.config.encoder_dilations) * 2 + list(self.config.decoder_dilations))

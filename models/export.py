@@ -19,26 +19,27 @@ import numpy as np
 import torch
 from torch import nn
 
-from models.cdhc import CDHCConfig, CDHCDancer
+from models.cdhc import CDHCDancer
 from models.data import DataMissing, read_manifest, resolve_data_dir
+from models.train import ARCHS
 from realtime.mel import MelConfig
 from realtime.pose import FEATURES, Skeleton, encode
 
 FORMAT = "choreo-dance-step-v1"
-STEP_INPUTS = ("prev_pose", "mel", "beat", "style", "fired", "anchor_valid", "anchor_in")
-STEP_OUTPUTS = ("pose", "anchor_out", "anchor_proposal")
 BANK_PER_STYLE = 64
 
 
 class StepGraph(nn.Module):
-    def __init__(self, model: CDHCDancer) -> None:
+    """One frame of any dancer: its step inputs, then its states; its step outputs, then states."""
+
+    def __init__(self, model) -> None:
         super().__init__()
         self.model = model
+        self.n_inputs = len(model.step_inputs())
 
-    def forward(self, prev_pose, mel, beat, style, fired, anchor_valid, anchor_in, *states):
-        pose, anchor, proposal, new = self.model.step(prev_pose, mel, beat, style, fired,
-                                                      anchor_valid, anchor_in, list(states))
-        return (pose, anchor, proposal, *new)
+    def forward(self, *args):
+        *outputs, new = self.model.step(*args[:self.n_inputs], list(args[self.n_inputs:]))
+        return (*outputs, *new)
 
 
 class WindowGraph(nn.Module):
@@ -56,11 +57,12 @@ class WindowGraph(nn.Module):
         return self.model.denormalise(pred[:, -1])
 
 
-def load_checkpoint(path: Path) -> tuple[CDHCDancer, dict]:
+def load_checkpoint(path: Path):
     state = torch.load(path, weights_only=False, map_location="cpu")
     meta = state["meta"]
     weights = state["model"]
-    model = CDHCDancer(CDHCConfig.from_dict(meta["config"]),
+    config_type, model_type = ARCHS[meta["arch"]]
+    model = model_type(config_type.from_dict(meta["config"]),
                        *(weights[name] for name in ("pose_mean", "pose_std", "mel_mean", "mel_std",
                                                     "link_lengths", "ancestry")))
     model.load_state_dict(weights)
@@ -68,22 +70,15 @@ def load_checkpoint(path: Path) -> tuple[CDHCDancer, dict]:
     return model, meta
 
 
-def step_example(model: CDHCDancer):
-    cfg = model.config
-    inputs = [torch.zeros(1, FEATURES), torch.zeros(1, cfg.n_mels), torch.zeros(1, cfg.beat_features),
-              torch.zeros(1, cfg.n_styles), torch.zeros(1, 1), torch.zeros(1, 1),
-              torch.zeros(1, FEATURES)]
+def export_step(model, path: Path) -> list[str]:
+    inputs = [torch.ones(shape) if name == "temperature" else torch.zeros(shape)
+              for name, shape in model.step_inputs()]
     states = [torch.zeros(shape) for shape in model.state_shapes()]
-    return inputs, states
-
-
-def export_step(model: CDHCDancer, path: Path) -> list[str]:
-    inputs, states = step_example(model)
     state_in = [f"state_in_{i}" for i in range(len(states))]
     state_out = [f"state_out_{i}" for i in range(len(states))]
     torch.onnx.export(StepGraph(model), tuple(inputs + states), str(path), dynamo=False,
-                      input_names=list(STEP_INPUTS) + state_in,
-                      output_names=list(STEP_OUTPUTS) + state_out, opset_version=17)
+                      input_names=[name for name, _ in model.step_inputs()] + state_in,
+                      output_names=list(model.step_outputs) + state_out, opset_version=17)
     return state_in
 
 
@@ -98,7 +93,7 @@ def export_window(model: CDHCDancer, path: Path, frames: int) -> None:
                       dynamic_axes={n: {1: "frames"} for n in names})
 
 
-def anchor_bank(model: CDHCDancer, meta: dict, data: str | None, seed: int) -> dict:
+def anchor_bank(model, meta: dict, data: str | None, seed: int) -> dict:
     """Real beat poses per style from the training dances, normalised like the model's anchors.
 
     The generator's proposal is a regression to the mean; the runtime snaps it to one of these
@@ -129,12 +124,15 @@ def sha256(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
-def metadata(model: CDHCDancer, meta: dict, onnx_path: Path, checkpoint: Path) -> dict:
+def metadata(model, meta: dict, onnx_path: Path, checkpoint: Path) -> dict:
     mel = MelConfig(sample_rate=22050, fps=meta["fps"]).describe()
     return {"format": FORMAT, "arch": meta["arch"], "onnx_file": onnx_path.name,
             "onnx_sha256": sha256(onnx_path), "fps": meta["fps"], "mel": mel,
             "styles": meta["styles"], "skeleton": meta["skeleton"], "config": meta["config"],
-            "inputs": list(STEP_INPUTS), "outputs": list(STEP_OUTPUTS),
+            "inputs": [name for name, _ in model.step_inputs()],
+            "outputs": list(model.step_outputs),
+            "temperature": getattr(model.config, "default_temperature", None),
+            "trained_styles": meta.get("trained_styles", meta["styles"]),
             "state_shapes": [list(s) for s in model.state_shapes()],
             "receptive_field_frames": model.receptive_field(), "parameters": meta["parameters"],
             "seed_poses": {k: np.round(np.asarray(v, np.float64), 5).tolist()

@@ -4,6 +4,8 @@ The ONNX graph dances freely through the runtime (its own poses fed back, anchor
 runtime); the poses it was fed and the anchors in force are then replayed through the torch model
 in one pass. Equal outputs prove the streamed state and the export reproduce the trained network.
 In "generated" anchor mode the graph's own latch is also checked against torch's `latch`.
+A sampling model is compared on what its network computes, the mixture parameters of every frame
+(the sample drawn from them depends only on the runtime's noise).
 """
 
 from __future__ import annotations
@@ -13,20 +15,21 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from models.cdhc import CDHCDancer, anchor_valid_mask, latch
+from models.cdhc import anchor_valid_mask, latch
 from realtime.dance.runtime import BeatPhase, DanceRuntime
 
 
-def rollout_parity(model: CDHCDancer, onnx_path: Path, mel: np.ndarray, beat: np.ndarray,
+def rollout_parity(model, onnx_path: Path, mel: np.ndarray, beat: np.ndarray,
                    fired: np.ndarray, style: np.ndarray, anchor_mode: str = "bank") -> float:
-    """Max |ONNX - torch| over all pose features (and latched anchors) of len(mel) frames."""
+    """Max |ONNX - torch| over all pose features or mixture parameters (and latched anchors) of
+    len(mel) frames."""
     runtime = DanceRuntime(onnx_path, anchor_mode=anchor_mode)
     fed, produced, anchors, valid = [], [], [], []
     for k in range(len(mel)):
         fed_pose = runtime._prev if runtime._prev is not None else runtime._seed_pose(style)
         fed.append(fed_pose[0].copy())
         runtime.step(mel[k], BeatPhase(bool(fired[k]), float(beat[k, 2]), float(beat[k, 3])), style)
-        produced.append(runtime.features.copy())
+        produced.append(runtime.features.copy() if runtime.mixture is None else runtime.mixture[0].copy())
         anchors.append(runtime.anchor_in_force[0])
         valid.append(runtime.anchor_in_force[1])
     as_tensor = lambda x: torch.from_numpy(np.asarray(x, np.float32)[None])
@@ -34,7 +37,8 @@ def rollout_parity(model: CDHCDancer, onnx_path: Path, mel: np.ndarray, beat: np
     with torch.no_grad():
         pred, generated = model(as_tensor(fed), as_tensor(mel), as_tensor(beat), styles,
                                 as_tensor(fired), as_tensor(valid), latched_anchor=as_tensor(anchors))
-        error = float(np.abs(model.denormalise(pred)[0].numpy() - np.asarray(produced)).max())
+        expected = pred if model.arch == "lstm_mdn" else model.denormalise(pred)
+        error = float(np.abs(expected[0].numpy() - np.asarray(produced)).max())
         if anchor_mode == "generated":
             fired_t = as_tensor(fired)
             own = latch(generated, fired_t)[0].numpy()

@@ -23,9 +23,9 @@ from tqdm import tqdm
 from models.cdhc import CDHCConfig, CDHCDancer, anchor_valid_mask
 from models.data import (REPO, STYLES, DataMissing, Dance, data_hash, fit_skeleton, load_dances,
                          resolve_data_dir, style_vector)
-from realtime.pose import N_LINKS
+from models.lstm_mdn import LSTMMDNConfig, LSTMMDNDancer
 
-KNEES = ((11, 12), (16, 17))  # (thigh link, shin link) indices: link j-1 ends at joint j
+ARCHS = {"cdhc": (CDHCConfig, CDHCDancer), "lstm_mdn": (LSTMMDNConfig, LSTMMDNDancer)}
 
 
 def git_revision() -> str:
@@ -68,36 +68,13 @@ class WindowSampler:
         return {k: torch.from_numpy(np.stack(v)) for k, v in out.items()}
 
 
-def knee_angles(features: torch.Tensor) -> torch.Tensor:
-    units = features[..., :3 * N_LINKS].reshape(features.shape[:-1] + (N_LINKS, 3))
-    cos = torch.stack([(units[..., a, :] * units[..., b, :]).sum(-1) for a, b in KNEES], -1)
-    return torch.acos(cos.clamp(-0.999999, 0.999999))
-
-
-def pose_losses(model: CDHCDancer, pred_z: torch.Tensor, target: torch.Tensor) -> dict:
-    """Feature L1, body-frame joint L1 (m), velocity L1, knee angle + angular velocity (0.3/0.7)."""
-    pred = model.denormalise(pred_z)
-    feat = (model.normalise(pred) - model.normalise(target)).abs().mean()
-    body_p, body_t = model.body(pred), model.body(target)
-    position = (body_p - body_t).abs().mean()
-    velocity = ((body_p[:, 1:] - body_p[:, :-1]) - (body_t[:, 1:] - body_t[:, :-1])).abs().mean()
-    knee_p, knee_t = knee_angles(pred), knee_angles(target)
-    knee = 0.3 * (knee_p - knee_t).abs().mean() + 0.7 * (
-        (knee_p[:, 1:] - knee_p[:, :-1]) - (knee_t[:, 1:] - knee_t[:, :-1])).abs().mean()
-    return {"feat": feat, "pos": position, "vel": velocity, "knee": knee}
-
-
-def total_loss(parts: dict) -> torch.Tensor:
-    return parts["feat"] + 10.0 * parts["pos"] + 20.0 * parts["vel"] + parts["knee"]
-
-
-def noisy(model: CDHCDancer, prev: torch.Tensor, sigma: float) -> torch.Tensor:
+def noisy(model, prev: torch.Tensor, sigma: float) -> torch.Tensor:
     if sigma <= 0:
         return prev
     return model.denormalise(model.normalise(prev) + sigma * torch.randn_like(prev))
 
 
-def run_batch(model: CDHCDancer, batch: dict, args, ss_prob: float, train: bool) -> dict:
+def run_batch(model, batch: dict, args, ss_prob: float, train: bool) -> dict:
     fired = batch["fired"]
     valid = anchor_valid_mask(fired)
     target_anchor = model.normalise(batch["anchor_target"])
@@ -116,15 +93,15 @@ def run_batch(model: CDHCDancer, batch: dict, args, ss_prob: float, train: bool)
                      teacher_anchor=anchor_gt, teacher_mix=gt_mix)
 
     pred, generated = forward(prev)
-    parts = pose_losses(model, pred, batch["target"])
-    loss = total_loss(parts)
+    loss, parts = model.training_loss(pred, batch["target"])
     if train and ss_prob > 0:
-        own = model.denormalise(pred.detach())
+        with torch.no_grad():
+            own = model.feedback(pred.detach())
         fed = torch.cat([prev[:, :1], own[:, :-1]], 1)
         mask = (torch.rand(fed.shape[:2] + (1,)) < ss_prob).float()
         pred2, _ = forward(mask * noisy(model, fed, args.noise) + (1 - mask) * prev)
-        parts2 = pose_losses(model, pred2, batch["target"])
-        loss = 0.5 * (loss + total_loss(parts2))
+        loss = 0.5 * (loss + model.training_loss(pred2, batch["target"])[0])
+    parts["pose_loss"] = loss
     beat_rows = fired > 0.5  # the generator is used only on beat frames; train it on every frame
     parts["anchor"] = (generated - target_anchor).abs().mean()
     parts["anchor_beats"] = (generated - target_anchor).abs()[beat_rows].mean() if beat_rows.any() \
@@ -140,10 +117,14 @@ def normalisation(dances: list[Dance]):
     return feats.mean(0), std, mels.mean(0), mels.std(0) + 1e-3
 
 
-def build_model(args, train_dances, skeleton) -> CDHCDancer:
-    config = CDHCConfig(channels=args.channels)
+def build_model(args, train_dances, skeleton):
+    model_type = ARCHS[args.arch][1]
+    if args.arch == "cdhc":
+        config = CDHCConfig(channels=args.channels)
+    else:
+        config = LSTMMDNConfig(hidden=args.hidden, layers=args.layers, mixtures=args.mixtures)
     pose_mean, pose_std, mel_mean, mel_std = normalisation(train_dances)
-    return CDHCDancer(config, pose_mean, pose_std, mel_mean, mel_std,
+    return model_type(config, pose_mean, pose_std, mel_mean, mel_std,
                       np.asarray(skeleton.lengths, np.float32), skeleton.ancestry())
 
 
@@ -169,7 +150,7 @@ def evaluate_loss(model, dances, args) -> float:
         for dance in dances:
             arrays = {k: torch.from_numpy(v[None]) for k, v in dance_arrays(dance).items()}
             parts = run_batch(model, arrays, args, 0.0, train=False)
-            total += float(total_loss(parts)) * dance.frames
+            total += float(parts["pose_loss"]) * dance.frames
             frames += dance.frames
     model.train()
     return total / frames
@@ -177,14 +158,19 @@ def evaluate_loss(model, dances, args) -> float:
 
 def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--arch", default="cdhc", choices=["cdhc"])
+    p.add_argument("--arch", default="cdhc", choices=sorted(ARCHS))
     p.add_argument("--data", default=None, help="Tang 2018 folder (default ../shared/data/tang2018 "
                    "or $CHOREO_TANG2018)")
     p.add_argument("--out", default="runs/cdhc", help="run folder (checkpoint + metadata)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--epochs", type=int, default=30)
     p.add_argument("--steps-per-epoch", type=int, default=0, help="0 = one pass over the frames")
-    p.add_argument("--channels", type=int, default=64)
+    p.add_argument("--channels", type=int, default=64, help="cdhc: conv channels")
+    p.add_argument("--hidden", type=int, default=192, help="lstm_mdn: LSTM width")
+    p.add_argument("--layers", type=int, default=3, help="lstm_mdn: LSTM layers")
+    p.add_argument("--mixtures", type=int, default=24, help="lstm_mdn: Gaussians in the MDN")
+    p.add_argument("--styles", default=None,
+                   help="comma-separated styles to train on (per-style weights); default all")
     p.add_argument("--window", type=int, default=200)
     p.add_argument("--batch", type=int, default=8)
     p.add_argument("--lr", type=float, default=1e-3)
@@ -217,6 +203,15 @@ def main(argv=None) -> int:
         train = load_dances(root, "train", ids=ids, max_seconds=args.max_seconds)
         valid_ids = args.valid_ids.split(",") if args.valid_ids else None
         valid = load_dances(root, "valid", ids=valid_ids, max_seconds=args.max_seconds)
+        if args.styles:
+            wanted = args.styles.split(",")
+            unknown = sorted(set(wanted) - set(STYLES))
+            if unknown:
+                raise DataMissing(f"unknown style {unknown[0]!r}; known: {', '.join(STYLES)}")
+            train = [d for d in train if d.style in wanted]
+            valid = [d for d in valid if d.style in wanted] or valid
+            if not train:
+                raise DataMissing(f"no training dances of style {args.styles}")
     except DataMissing as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
@@ -248,6 +243,7 @@ def main(argv=None) -> int:
             "valid_ids": [d.id for d in valid], "train_frames": frames, "args": vars(args),
             "seed_poses": seed_poses(train, 4, np.random.default_rng(args.seed)),
             "receptive_field_frames": model.receptive_field(),
+            "trained_styles": sorted({d.style for d in train}),
             "parameters": sum(p.numel() for p in model.parameters())}
     model.train()
     limit_s = args.time_limit * 60.0
@@ -261,8 +257,10 @@ def main(argv=None) -> int:
                    mininterval=5.0)
         for i in bar:
             done = progress(epoch * steps + i, elapsed + time.time() - began)
-            warm = min(1.0, (epoch * steps + i + 1) / max(1, total_steps // 20))
-            for group in optimiser.param_groups:  # warm-up, then cosine to 5 % over the budget
+            # warm-up over the first 5 % of the budget (steps or time, whichever ends first), then
+            # cosine to 5 %; the budget, not --epochs, sets the pace when --time-limit is given
+            warm = min(1.0, max(done, 1.0 / max(1, total_steps)) / 0.05)
+            for group in optimiser.param_groups:
                 group["lr"] = args.lr * warm * (0.05 + 0.475 * (1 + math.cos(math.pi * min(1.0, done))))
             parts = run_batch(model, sampler.batch(args.batch), args, ss_prob, train=True)
             optimiser.zero_grad()

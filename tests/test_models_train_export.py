@@ -22,12 +22,15 @@ def data_dir():
     return shared_path("data", "tang2018")
 
 
-@pytest.fixture(scope="module")
-def tiny_run(tmp_path_factory, data_dir):
-    run = tmp_path_factory.mktemp("run")
-    args = ["--data", str(data_dir), "--ids", "C_1,W_1", "--valid-ids", "C_6", "--max-seconds", "12",
-            "--epochs", "2", "--steps-per-epoch", "2", "--channels", "16", "--window", "100",
-            "--batch", "2", "--threads", "1", "--out", str(run)]
+ARCH_FLAGS = {"cdhc": ["--channels", "16"], "lstm_mdn": ["--hidden", "24", "--mixtures", "4"]}
+
+
+@pytest.fixture(scope="module", params=sorted(ARCH_FLAGS))
+def tiny_run(request, tmp_path_factory, data_dir):
+    run = tmp_path_factory.mktemp(f"run-{request.param}")
+    args = ["--data", str(data_dir), "--arch", request.param, "--ids", "C_1,W_1", "--valid-ids", "C_6",
+            "--max-seconds", "12", "--epochs", "2", "--steps-per-epoch", "2", "--window", "100",
+            "--batch", "2", "--threads", "1", "--out", str(run), *ARCH_FLAGS[request.param]]
     assert train.main(args) == 0
     return run, args
 
@@ -56,7 +59,8 @@ def test_export_step_graph_matches_torch_over_500_frames(tiny_run, valid_clip, t
     assert export.main(["--run", str(run), "--out", str(onnx_path), "--data", str(data_dir)]) == 0
     meta = json.loads(onnx_path.with_suffix(".json").read_text())
     assert meta["fps"] == 25 and meta["mel"]["n_mels"] == 80 and len(meta["styles"]) == 4
-    assert len(meta["state_shapes"]) == 26  # every dilated layer's past is explicit state
+    # every dilated layer's past / every LSTM layer's (h, c) is explicit state
+    assert len(meta["state_shapes"]) == {"cdhc": 26, "lstm_mdn": 6}[meta["arch"]]
     assert set(meta["anchor_bank"]) == {"cha-cha", "waltz"}  # the styles it was trained on
     model, _ = export.load_checkpoint(onnx_path.with_suffix(".pt"))
     d = valid_clip
@@ -79,3 +83,33 @@ def test_shipped_model_parity(onnx_path: Path, valid_clip):
     blend = 0.5 * style_vector("waltz") + 0.5 * style_vector("tango")
     for mode in ("bank", "generated"):
         assert rollout_parity(model, onnx_path, d.mel, d.beat, d.fired, blend, mode) <= 1e-4, mode
+
+
+def test_styles_flag_trains_per_style_weights(tmp_path, data_dir):
+    args = ["--data", str(data_dir), "--arch", "lstm_mdn", "--styles", "waltz", "--max-seconds", "4",
+            "--epochs", "1", "--steps-per-epoch", "1", "--window", "50", "--batch", "2",
+            "--threads", "1", "--hidden", "8", "--mixtures", "2", "--out", str(tmp_path)]
+    assert train.main(args) == 0
+    meta = json.loads((tmp_path / "train_meta.json").read_text())
+    assert meta["trained_styles"] == ["waltz"] and all(i.startswith("W_") for i in meta["train_ids"])
+    assert train.main([a if a != "waltz" else "polka" for a in args]) == 2
+
+
+@pytest.mark.parametrize("tiny_run", ["lstm_mdn"], indirect=True)
+def test_mdn_sampling_is_seeded_and_temperature_zero_is_the_mode(tiny_run, tmp_path, data_dir):
+    from realtime.dance import BeatPhase, DanceRuntime
+    run, _ = tiny_run
+    onnx_path = tmp_path / "mdn.onnx"
+    assert export.main(["--run", str(run), "--out", str(onnx_path), "--data", str(data_dir)]) == 0
+    mel = np.random.default_rng(0).normal(-3, 2, (60, 80)).astype(np.float32)
+
+    def dance(seed, temperature):
+        runtime = DanceRuntime(onnx_path, anchor_mode="generated", seed=seed, temperature=temperature)
+        return np.stack([runtime.step(m, BeatPhase(k % 12 == 0, (k % 12) / 12, 0.48), "waltz")
+                         for k, m in enumerate(mel)])
+
+    assert np.array_equal(dance(0, 1.0), dance(0, 1.0))        # deterministic for a seed
+    assert not np.allclose(dance(0, 1.0), dance(4, 1.0))       # seeds 0 and 4: same seed pose
+    assert np.allclose(dance(0, 0.0), dance(4, 0.0), atol=1e-6)  # no noise at temperature 0
+    with pytest.raises(ValueError, match="temperature"):
+        DanceRuntime(onnx_path, temperature=3.0)

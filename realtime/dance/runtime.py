@@ -10,6 +10,9 @@ possible key poses, and a dance steered to blurs barely moves, so by default ("b
 snaps the proposal to one of the few real beat poses nearest to it, from a bank of training beat
 poses shipped in the metadata (style drawn by the style weights; choice seeded). "generated" uses
 the raw proposal, "off" never sets an anchor (the ablations in models.evaluate).
+
+Sampling models (the LSTM-MDN) take their randomness as graph inputs: the runtime draws the Gumbel
+and normal noise from its own generator, seeded per dance, and sets the sampling temperature.
 """
 
 from __future__ import annotations
@@ -109,7 +112,7 @@ class DanceRuntime:
 
     def __init__(self, model_path: str | Path = DEFAULT_MODEL, fps: int = 25,
                  mel_config: MelConfig | None = None, joint_names: list[str] | None = None,
-                 anchor_mode: str = "bank", seed: int = 0) -> None:
+                 anchor_mode: str = "bank", seed: int = 0, temperature: float | None = None) -> None:
         if anchor_mode not in ANCHOR_MODES:
             raise ValueError(f"anchor mode must be one of {', '.join(ANCHOR_MODES)}")
         self.model_path = Path(model_path)
@@ -135,6 +138,17 @@ class DanceRuntime:
                 len(self._state_names) != len(self.meta["state_shapes"]):
             raise DanceModelError(f"dance model {self.model_path} inputs do not match its metadata")
         self._output_names = [o.name for o in self.session.get_outputs()]
+        self._n_outputs = len(self.meta["outputs"])
+        self._samples = "gumbel" in names
+        if self._samples:
+            self._mixtures = int(self.meta["config"]["mixtures"])
+            temperature = self.meta.get("temperature") if temperature is None else temperature
+            if temperature is None or not 0.0 <= float(temperature) <= 2.0:
+                raise ValueError("sampling temperature must be within 0..2")
+            self.temperature = float(temperature)
+            self._temperature = np.array([[self.temperature]], np.float32)
+        else:
+            self.temperature = None
         self.anchor_mode = anchor_mode
         self._bank = {name: np.asarray(poses, np.float32)
                       for name, poses in self.meta.get("anchor_bank", {}).items() if poses}
@@ -153,6 +167,8 @@ class DanceRuntime:
         self._anchor_valid = np.zeros((1, 1), np.float32)
         self._proposal = np.zeros((1, FEATURES), np.float32)
         self._rng = np.random.default_rng(self.seed)
+        self._noise_rng = np.random.default_rng((self.seed, 1))
+        self.mixture: np.ndarray | None = None
         self._prev = None
         self._integrator = RootIntegrator(self.skeleton)
         self.frame = 0
@@ -220,9 +236,16 @@ class DanceRuntime:
                  "beat": beat_vec, "style": style.reshape(1, -1).astype(np.float32),
                  "fired": np.array([[1.0 if fired else 0.0]], np.float32),
                  "anchor_valid": self._anchor_valid, "anchor_in": self._anchor}
+        if self._samples:
+            feeds["gumbel"] = self._noise_rng.gumbel(size=(1, self._mixtures)).astype(np.float32)
+            feeds["noise"] = self._noise_rng.standard_normal((1, FEATURES), np.float32)
+            feeds["temperature"] = self._temperature
         feeds.update(zip(self._state_names, self._states))
         outputs = self.session.run(self._output_names, feeds)
-        pose, anchor, self._proposal, states = outputs[0], outputs[1], outputs[2], outputs[3:]
+        pose, anchor, self._proposal = outputs[0], outputs[1], outputs[2]
+        states = outputs[self._n_outputs:]
+        if self._samples:
+            self.mixture = outputs[3]
         if not np.all(np.isfinite(pose)):  # keep the show going: restart the dance in place
             self.recoveries += 1
             xz, theta = self._integrator.xz, self._integrator.theta
