@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from realtime.beats.tracker import BeatState, BeatTracker
+from realtime.beats.tracker import LOW_BANDS, BeatState, BeatTracker, OnsetEnvelope, default_hop
 
 LOCKED_AFTER_S = 5.0  # judge beats once the tracker had time to lock (the evaluation skips 5 s too)
 
@@ -155,3 +155,26 @@ def test_dropped_block_keeps_the_clock() -> None:
 def test_rejects_a_bad_sample_rate() -> None:
     with pytest.raises(ValueError, match="sample rate"):
         BeatTracker(0)
+
+
+@pytest.mark.parametrize("sample_rate", [22050, 44100, 48000])
+def test_onset_flux_is_that_of_aubio_pvoc_frames(sample_rate: int) -> None:
+    """The batched numpy spectrum reads what aubio's phase vocoder would, hop by hop."""
+    import aubio
+
+    hop = default_hop(sample_rate)
+    signal, _ = click_track(120, 3.0, sample_rate)
+    hops = signal[:signal.size // hop * hop].reshape(-1, hop)
+    onsets = OnsetEnvelope(sample_rate, hop)
+    batched = np.concatenate([onsets.process(hops[i:i + 50]) for i in range(0, len(hops), 50)])
+    pvoc = aubio.pvoc(onsets.window, hop)
+    bank = aubio.filterbank(24, onsets.window)
+    bank.set_mel_coeffs(float(sample_rate), 40.0, min(16000.0, sample_rate / 2.0 - 100.0))
+    previous = np.zeros(24, np.float32)
+    expected = []
+    for samples in hops:
+        bands = np.log1p(100.0 * bank(pvoc(samples)))
+        rise = np.maximum(bands - previous, 0.0)
+        previous = bands
+        expected.append((rise.sum(), rise[:LOW_BANDS].sum()))
+    np.testing.assert_allclose(batched, np.asarray(expected), rtol=1e-4, atol=1e-4)

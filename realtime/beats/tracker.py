@@ -2,7 +2,8 @@
 
 Stages (each with ``process``/``reset``, usable on a live stream or a file alike):
 
-* ``OnsetEnvelope``  aubio phase vocoder + mel filterbank, log-compressed spectral flux: one value per hop.
+* ``OnsetEnvelope``  aubio's phase-vocoder magnitudes (numpy's FFT, every hop of a block at once) + mel
+  filterbank, log-compressed spectral flux: one value per hop.
 * ``TempoEstimator`` exponentially forgetting autocorrelation of the envelope, read through a comb at
   half-period steps (0.5 ... 4 periods) of each candidate, so a candidate must also be divisible in two:
   this rejects the 3:2 and 4:3 errors that a plain multiples-only comb makes on music with a dense
@@ -65,37 +66,60 @@ def analysis_window(hop: int) -> int:
 
 
 class OnsetEnvelope:
-    """Log-mel spectral flux from aubio's phase vocoder and filterbank; one float per hop of samples."""
+    """Log-mel spectral flux of aubio's phase-vocoder frames; one pair of floats per hop of samples.
+
+    The magnitude spectrum is that of ``aubio.pvoc`` (its "hanningz" window over the last ``window``
+    samples; pvoc's half-window shift changes only the phase), computed with numpy for all the hops a
+    block completes at once: one aubio call per hop cost 17 µs, most of it the phase nobody reads.
+    """
+
+    BATCH = 64  # hops per FFT call; bounds memory when a whole file arrives in one block
 
     def __init__(self, sample_rate: int, hop: int, n_bands: int = 24, compression: float = 100.0) -> None:
         self.hop = hop
         self.window = analysis_window(hop)
-        self._pvoc = aubio.pvoc(self.window, hop)
+        self._taper = np.asarray(aubio.window("hanningz", self.window), dtype=np.float64)
         bank = aubio.filterbank(n_bands, self.window)
         bank.set_mel_coeffs(float(sample_rate), 40.0, min(16000.0, sample_rate / 2.0 - 100.0))
-        # aubio's mel triangles, applied with numpy's matrix product (4x cheaper per hop than bank(spectrum))
-        self._mel = np.ascontiguousarray(bank.get_coeffs(), dtype=np.float32)
-        self._compression = compression
+        # aubio's mel triangles with the compression folded in, applied by one matrix product
+        self._mel_t = np.ascontiguousarray(compression * np.asarray(bank.get_coeffs(), dtype=np.float64).T)
         self.low_bands = LOW_BANDS
-        self._previous = np.zeros(n_bands, np.float32)
+        self._sums = np.zeros((n_bands, 2))  # rise @ _sums = (all-band flux, low-band flux)
+        self._sums[:, 0] = 1.0
+        self._sums[:LOW_BANDS, 1] = 1.0
+        # the last window - hop samples (frames overlap), then room for a batch of hops
+        self._kept = self.window - hop
+        self._signal = np.zeros(self._kept + self.BATCH * hop, np.float32)
+        step = self._signal.strides[0]  # frame i starts at sample i * hop: a strided view, no copy
+        self._frames = np.lib.stride_tricks.as_strided(self._signal, (self.BATCH, self.window), (hop * step, step),
+                                                       writeable=False)
+        self._bands = np.zeros((self.BATCH + 1, n_bands))  # row 0: the previous hop's bands
 
-    def process(self, hop_samples: np.ndarray) -> tuple[float, float]:
-        """(all-band flux, low-band flux) of one hop (float32, exactly ``hop`` samples).
+    def process(self, hops: np.ndarray) -> np.ndarray:
+        """[n, 2]: (all-band flux, low-band flux) per hop of ``hops`` (float32 [n, hop], n <= BATCH).
 
         The low bands (kick, bass) are returned apart because they mark beats rather than off-beats.
         """
-        bands = np.log1p(self._compression * (self._mel @ self._pvoc(hop_samples).norm))
-        rise = np.maximum(bands - self._previous, 0.0)
-        self._previous = bands
-        return float(rise.sum()), float(rise[: self.low_bands].sum())
+        n = hops.shape[0]
+        end = self._kept + n * self.hop
+        self._signal[self._kept:end] = hops.reshape(-1)
+        magnitude = np.abs(np.fft.rfft(self._frames[:n] * self._taper, axis=1))
+        self._signal[:self._kept] = self._signal[end - self._kept:end]
+        bands = self._bands
+        np.log1p(magnitude @ self._mel_t, out=bands[1:n + 1])
+        rise = np.maximum(bands[1:n + 1] - bands[:n], 0.0)
+        bands[0] = bands[n]
+        return rise @ self._sums
 
     def reset(self) -> None:
-        self._pvoc = aubio.pvoc(self.window, self.hop)
-        self._previous[:] = 0.0
+        self._signal[:] = 0.0
+        self._bands[0] = 0.0
 
 
 class TempoEstimator:
     """Beat period (in hops) from an exponentially forgetting autocorrelation of the onset envelope."""
+
+    PENDING = 64  # envelope values buffered before the autocorrelation takes them in one product
 
     def __init__(self, frame_rate: float, memory_s: float = 4.0, prior_bpm: float = 130.0,
                  prior_octaves: float = 1.0, switch_margin: float = 1.6) -> None:
@@ -119,42 +143,57 @@ class TempoEstimator:
         self._beat_weights = np.concatenate([(1.0 - upper_weight) * whole, upper_weight * whole], axis=1)
         self._prior = np.exp(-0.5 * (np.log2(self.bpms / prior_bpm) / prior_octaves) ** 2)
         size = self.max_lag + 1
-        self._history = np.zeros(2 * size)  # written twice so the last ``size`` values are one slice
+        # the centred envelope, oldest first: the last size - 1 values taken in, then those pending;
+        # row j of ``_windows`` is pending value j with the size - 1 values before it
+        self._values = np.zeros(size - 1 + self.PENDING)
+        self._windows = np.lib.stride_tricks.sliding_window_view(self._values, size)
+        self._decay_powers = self._decay ** np.arange(self.PENDING + 1)
         self._acf = np.zeros(size)
-        self._product = np.zeros(size)
-        self._lag_index = np.arange(size)
         self._settled = int(10 * memory_s * frame_rate) + size  # past this, every lag's weight is ~1
+        # 1 - decay ** (products summed at a lag), floored at one second, by pushes - lag + size: the
+        # normaliser of a young autocorrelation is one reversed slice of this
+        young = np.maximum(np.arange(-size, self._settled + 1), frame_rate)
+        self._young_weights = 1.0 - self._decay ** young
         self.reset()
 
     def push(self, value: float) -> None:
-        """Add one envelope value: one multiply-add over all lags."""
+        """Add one envelope value (taken into the autocorrelation at the next ``update``)."""
         self._mean = self._mean_decay * self._mean + (1.0 - self._mean_decay) * value
-        centred = value - self._mean
-        size = self._acf.size
-        self._head = (self._head + 1) % size
+        self._values[self._end] = value - self._mean
+        self._end += 1
         self._pushed += 1
-        self._history[self._head] = centred
-        self._history[self._head + size] = centred
-        past = self._history[self._head + 1:self._head + size + 1][::-1]  # past[lag]
-        np.multiply(past, centred, out=self._product)
-        self._acf *= self._decay
-        self._acf += self._product
+        if self._end == self._values.size:
+            self._take_pending()
+
+    def _take_pending(self) -> None:
+        """acf = decay^k acf + sum_j decay^(k-1-j) x_j past_j over the k pending values: one product."""
+        kept = self._values.size - self.PENDING
+        count = self._end - kept
+        if not count:
+            return
+        values = self._values[kept:self._end]
+        weights = values * self._decay_powers[count - 1::-1][:count]
+        products = weights @ self._windows[:count]  # products[size - 1 - lag]
+        self._acf *= self._decay_powers[count]
+        self._acf += products[::-1]
+        self._values[:kept] = self._values[count:count + kept]
+        self._end = kept
 
     def update(self) -> float:
         """Re-read the tempo from the autocorrelation; returns the period in hops."""
+        self._take_pending()
         # divide by the (forgetting-weighted) number of products each lag has summed so far, so that
         # long lags are not under-counted while the stream is young (that biases towards fast tempi)
         # (lags with under a second of products are left unnormalised: too few to trust)
         acf = self._acf
         if self._pushed < self._settled:
-            young = np.maximum(self._pushed - self._lag_index, self.frame_rate)
-            acf = acf / (1.0 - self._decay ** young)
+            acf = acf / self._young_weights[self._pushed + 1:self._pushed + acf.size + 1][::-1]
         comb = np.einsum("ij,ij->i", np.maximum(acf, 0.0)[self._tooth_lags], self._tooth_weights)
         score = comb * self._prior
-        best = int(np.argmax(score))
+        best = int(score.argmax())
         if self._state is not None:
             lo = max(self._state - self._hold, 0)
-            local = lo + int(np.argmax(score[lo:self._state + self._hold + 1]))
+            local = lo + int(score[lo:self._state + self._hold + 1].argmax())
             # no hysteresis while the autocorrelation is still filling up: early choices are provisional
             margin = 1.0 + (self._switch_margin - 1.0) * min(1.0, self._pushed / self.max_lag)
             if score[best] < margin * score[local]:
@@ -162,21 +201,22 @@ class TempoEstimator:
         self._state = best
         offset = 0.0
         if 0 < best < score.size - 1:
-            left, mid, right = score[best - 1], score[best], score[best + 1]
+            left, mid, right = score[best - 1:best + 2].tolist()
             curvature = left - 2.0 * mid + right
             if curvature < 0.0:
                 offset = 0.5 * (left - right) / curvature
-        bpm = float(self.bpms[best]) * math.exp(offset * self._log_step)
+        bpm = self.bpms[best].item() * math.exp(offset * self._log_step)
         self.period = 60.0 * self.frame_rate / bpm
         # strength: how periodic the envelope is at the chosen beat, mean correlation at 1..4 periods
         periodicity = float(acf[self._tooth_lags[best]] @ self._beat_weights[best])
-        self.strength = min(max(periodicity / acf[0], 0.0), 1.0) if acf[0] > 0.0 else 0.0
+        zero_lag = acf[0].item()
+        self.strength = min(max(periodicity / zero_lag, 0.0), 1.0) if zero_lag > 0.0 else 0.0
         return self.period
 
     def reset(self) -> None:
-        self._history[:] = 0.0
+        self._values[:] = 0.0
+        self._end = self._values.size - self.PENDING
         self._acf[:] = 0.0
-        self._head = 0
         self._pushed = 0
         self._mean = 0.0
         self._state: int | None = None
@@ -212,8 +252,7 @@ class BeatTracker:
         self.tempo = TempoEstimator(self.frame_rate)
         # ring of the beat envelope; longer than the phase comb reaches back (beats x slowest period)
         reach = beats_in_phase_comb * 60.0 / MIN_BPM + 1.0
-        self._raw = np.zeros(int(reach * self.frame_rate) + 4)
-        self._envelope = np.zeros_like(self._raw)
+        self._envelope = np.zeros(int(reach * self.frame_rate) + 4)
         self._pending = np.zeros(self.hop, np.float32)
         self.reset()
 
@@ -221,8 +260,8 @@ class BeatTracker:
         """Forget everything: the next ``process`` starts a new stream."""
         self.onsets.reset()
         self.tempo.reset()
-        self._raw[:] = 0.0
         self._envelope[:] = 0.0
+        self._raw_before = self._raw_last = 0.0  # the two newest raw envelope values
         self._filled = 0
         self._frames = 0
         self._clock: int | None = None
@@ -253,32 +292,43 @@ class BeatTracker:
             else:
                 self.reset()
                 self._clock = int(start)
+        hop = self.hop
+        if self._filled + samples.size < hop:
+            self._pending[self._filled:self._filled + samples.size] = samples
+            self._filled += samples.size
+            return []
+        if self._filled:
+            samples = np.concatenate([self._pending[:self._filled], samples])
+        count = samples.size // hop
+        rest = samples[count * hop:]
         states: list[BeatState] = []
-        position = 0
-        while position < samples.size:
-            take = min(self.hop - self._filled, samples.size - position)
-            self._pending[self._filled:self._filled + take] = samples[position:position + take]
-            self._filled += take
-            position += take
-            if self._filled == self.hop:
-                self._filled = 0
-                self._clock += self.hop
-                states.append(self._step(self._pending))
+        batch = self.onsets.BATCH
+        for first in range(0, count, batch):
+            hops = samples[first * hop:min(count, first + batch) * hop].reshape(-1, hop)
+            powers = np.einsum("ij,ij->i", hops, hops).tolist()
+            if not all(map(math.isfinite, powers)):  # NaN/inf from a broken source: treat as silence
+                broken = [i for i, power in enumerate(powers) if not math.isfinite(power)]
+                hops = hops.copy()
+                hops[broken] = 0.0
+                for i in broken:
+                    powers[i] = 0.0
+            for power, (flux, low_flux) in zip(powers, self.onsets.process(hops).tolist()):
+                states.append(self._step(power / hop, flux, low_flux))
+        self._pending[:rest.size] = rest
+        self._filled = rest.size
         return states
 
-    def _step(self, hop_samples: np.ndarray) -> BeatState:
+    def _step(self, power: float, flux: float, low_flux: float) -> BeatState:
+        """One hop of the beat grid from its mean power and onset flux (Python scalars: numpy's
+        per-call cost on scalars would be most of a hop's)."""
+        self._clock += self.hop
         now = self._clock
-        power = float(np.dot(hop_samples, hop_samples)) / self.hop
-        if not math.isfinite(power):  # NaN/inf from a broken source: treat as silence, keep going
-            hop_samples[:] = 0.0
-            power = 0.0
         self._power = self._power_decay * self._power + (1.0 - self._power_decay) * power
         if self._power > self._silence_power:
             self._silent_hops = 0
             self._active_hops += 1
         else:
             self._silent_hops += 1
-        flux, low_flux = self.onsets.process(hop_samples)
         self._store_envelope(flux + self._low_weight * low_flux)
         self.tempo.push(flux)
         if self._frames % self._tempo_every == 0:
@@ -306,7 +356,7 @@ class BeatTracker:
             if self._next_beat <= now:
                 if activity > 0.0:
                     fired = True
-                    beat_sample = int(round(self._next_beat))
+                    beat_sample = round(self._next_beat)
                 self._last_beat = self._next_beat
                 self._next_beat = self._last_beat + period
                 self._corrected = False
@@ -316,7 +366,7 @@ class BeatTracker:
             confidence = activity * self.tempo.strength
             span = max(self._next_beat - self._last_beat, 1.0)
             phase = min(max((now - self._last_beat) / span, 0.0), 1.0)
-            next_beat = int(round(self._next_beat))
+            next_beat = round(self._next_beat)
         else:
             confidence = phase = 0.0
             next_beat = now + int(period)
@@ -325,12 +375,11 @@ class BeatTracker:
 
     def _store_envelope(self, value: float) -> None:
         """Keep the beat envelope, lightly smoothed (1-2-1) so a beat one hop early or late still counts."""
-        size = self._envelope.size
         frame = self._frames
-        self._raw[frame % size] = value
         if frame >= 1:
-            self._envelope[(frame - 1) % size] = (0.5 * self._raw[(frame - 1) % size]
-                                                  + 0.25 * (self._raw[(frame - 2) % size] + value))
+            self._envelope[(frame - 1) % self._envelope.size] = (0.5 * self._raw_last
+                                                                 + 0.25 * (self._raw_before + value))
+        self._raw_before, self._raw_last = self._raw_last, value
         self._frames = frame + 1
 
     def _grid_beat_near(self, guess: float, period: float, hold: bool = False) -> float:
@@ -356,4 +405,4 @@ class BeatTracker:
             local = int(np.flatnonzero(near)[np.argmax(score[near])])
             if score[best] < self._phase_margin * score[local]:
                 best = local
-        return guess + offsets[best] * self.hop
+        return guess + int(offsets[best]) * self.hop
