@@ -85,8 +85,12 @@ class FileSource:
     """Streams any file soundfile reads (wav, flac, ogg, mp3), mixed to mono, at its own rate.
 
     `realtime=True` paces blocks at the speed of the music (for replaying a file as if live);
-    otherwise blocks come as fast as they are asked for.
+    otherwise blocks come as fast as they are asked for. The file is decoded and mixed down a chunk
+    of whole blocks at a time, and blocks are slices of it: one libsndfile call per block cost more
+    than the analysis of a small block.
     """
+
+    CHUNK_FRAMES = 1 << 16  # frames decoded at once (rounded to whole blocks)
 
     def __init__(self, path: str | Path | BinaryIO, block_size: int = 1024, realtime: bool = False) -> None:
         if block_size < 1:
@@ -113,11 +117,13 @@ class FileSource:
         self.realtime = realtime
         self.health = InputHealth()
         self._position = 0
+        self._chunk_frames = block_size * max(1, self.CHUNK_FRAMES // block_size)
+        self._chunk = np.zeros(0, np.float32)  # decoded mono samples from _chunk_start on
+        self._chunk_start = 0
         # libsndfile 1.2.2 decodes VBR mp3 wrongly when read in chunks (silence or garbage after a
         # few reads; a whole-file read is right), so mp3 is decoded once up front.
-        self._decoded: np.ndarray | None = None
         if self._file.format == "MP3":
-            self._decoded = self._read_frames(self.frames)
+            self._chunk = self._read_mono(self.frames)
         self._started_at: float | None = None
         self.finished = False
 
@@ -132,24 +138,26 @@ class FileSource:
             return None
         if self.realtime and not self._wait_for_block_time(timeout):
             return None
-        if self._decoded is not None:
-            data = self._decoded[self._position:self._position + self.block_size]
-        else:
-            data = self._read_frames(self.block_size)
-        if data.shape[0] == 0:
-            self.close()
-            return None
-        mono = data[:, 0].copy() if self.channels == 1 else data.mean(axis=1, dtype=np.float32)
+        at = self._position - self._chunk_start
+        if at >= self._chunk.size:
+            self._chunk, self._chunk_start, at = self._read_mono(self._chunk_frames), self._position, 0
+            if self._chunk.size == 0:
+                self.close()
+                return None
+        mono = self._chunk[at:at + self.block_size]
         self.health.inspect(mono)
         block = AudioBlock(mono, self._position, self.sample_rate)
         self._position += mono.size
         return block
 
-    def _read_frames(self, count: int) -> np.ndarray:
+    def _read_mono(self, count: int) -> np.ndarray:
+        """The next `count` frames (fewer at the end), mixed to mono; a new array each time, since
+        the blocks handed out are views of it."""
         try:
-            return self._file.read(count, dtype="float32", always_2d=True)
+            data = self._file.read(count, dtype="float32", always_2d=True)
         except (sf.LibsndfileError, RuntimeError) as err:
             raise AudioInputError(f"cannot decode {self.path} at sample {self._position}: {err}") from None
+        return np.ascontiguousarray(data[:, 0]) if self.channels == 1 else data.mean(axis=1, dtype=np.float32)
 
     def _wait_for_block_time(self, timeout: float | None) -> bool:
         """Sleep until the next block is due (or `timeout` ends first); True once it is due."""
