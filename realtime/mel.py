@@ -89,7 +89,10 @@ class StreamingMel:
         ref_hann = np.hanning(REFERENCE_WINDOW + 1)[:-1]
         scale = (ref_hann @ ref_hann * REFERENCE_WINDOW) / (self._hann @ self._hann * config.fft_size)
         basis = np.asarray(bank.get_coeffs(), dtype=np.float64).T * scale
-        self._mel_basis = np.ascontiguousarray(basis)
+        # the bins above fmax weigh nothing: leave them out of the power and the product
+        self._bins = int(np.flatnonzero(basis.any(axis=1))[-1]) + 1
+        self._mel_basis = np.ascontiguousarray(basis[:self._bins])
+        self._fft_size = config.fft_size  # properties of the config, computed once
         self._offsets = np.arange(win)[None, :]
         self._history = np.zeros(win, dtype=np.float64)
         self.reset()
@@ -108,7 +111,7 @@ class StreamingMel:
         """Consume a block of samples; return the frames it completes, float32 [n, n_mels]."""
         cfg = self.config
         block = np.asarray(samples, dtype=np.float64).reshape(-1)
-        win = cfg.window
+        win = self._history.size
         total = self._received + block.size
         n_new = cfg.frames_in(total) - self._next_frame
         if n_new <= 0:
@@ -123,7 +126,7 @@ class StreamingMel:
             ks = np.arange(first + chunk, first + min(n_new, chunk + self.FRAMES_PER_BATCH))
             starts = (ks + 1) * cfg.sample_rate // cfg.fps - win - base
             frames = buffer[starts[:, None] + self._offsets]
-            spectrum = np.fft.rfft(frames * self._hann, n=cfg.fft_size, axis=1)
+            spectrum = np.fft.rfft(frames * self._hann, n=self._fft_size, axis=1)[:, :self._bins]
             power = spectrum.real**2 + spectrum.imag**2
             out[chunk:chunk + ks.size] = np.log(power @ self._mel_basis + cfg.log_floor)
         self._next_frame += n_new
