@@ -1,11 +1,16 @@
-"""Evaluate a shipped dance model: `python -m models.evaluate [--model models/cdhc.onnx]`.
+"""Evaluate dance models side by side: `python -m models.evaluate [--model SPEC ...]`.
 
 Every model row is generated from the music alone through the live path (models.generate). Rows on
 the valid split: ground truth, the train-vs-valid real-data floor, a mean pose, nearest-neighbour
-retrieval from train by music, the model with and without anchors, and the model fed another valid
-song (the control that shows the dance follows the music). `--audio-dir` adds the same rows on any
-folder of audio (beats from `<name>.beats` if present). Also a long run (default 10 min) and the
-step-cost benchmark. Writes JSON + markdown and stores the headline metrics in the model's JSON.
+retrieval from train by music, then per model: with bank / generated / no anchors, and fed another
+valid song (the control that shows the dance follows the music). `--audio-dir` adds the same rows on
+any folder of audio (beats from `<name>.beats` if present). Also a long run (default 10 min) and the
+step-cost benchmark per model. Writes JSON + markdown and stores the headline metrics in each
+evaluated model's JSON (at its default temperature).
+
+SPEC: `models/x.onnx`, `models/x.onnx@0.5` (a sampling model at temperature 0.5), or a per-style
+set `models/x_per_style.json` (one model per style, Follow the Music's per-style weights), also
+with `@T`. Repeat `--model` to compare in one run.
 """
 
 from __future__ import annotations
@@ -15,6 +20,7 @@ import json
 import sys
 import tempfile
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -100,23 +106,70 @@ def retrieval_dance(target_mel, style, train, width: int = 100, blend: int = 8) 
     return np.concatenate([motion, np.repeat(motion[-1:], tail, 0)]) if tail > 0 else motion
 
 
-MODEL_ROW = "model (bank anchors)"
+STYLE_SET_FORMAT = "choreo-dance-style-set-v1"
 
 
-def generate_rows(runtimes: dict, items, seed: int) -> dict[str, list[dict]]:
+@dataclass
+class Candidate:
+    """One model configuration under evaluation: a step model, or one per style, at a temperature."""
+
+    spec: str
+    models: dict[str, Path]          # style -> step model; "*" = one model for every style
+    temperature: float | None = None
+    _runtimes: dict = field(default_factory=dict)
+
+    @classmethod
+    def parse(cls, spec: str) -> "Candidate":
+        path_text, _, temp = spec.partition("@")
+        try:
+            temperature = float(temp) if temp else None
+        except ValueError:
+            raise DanceModelError(f"bad temperature in model spec {spec!r} (use PATH@0.7)") from None
+        path = Path(path_text)
+        if path.suffix == ".json":
+            try:
+                data = json.loads(path.read_text())
+            except (OSError, ValueError) as error:
+                raise DanceModelError(f"cannot read style set {path}: {error}") from None
+            if data.get("format") != STYLE_SET_FORMAT:
+                raise DanceModelError(f"{path} is not a {STYLE_SET_FORMAT} file")
+            return cls(spec, {k: path.parent / v for k, v in data["models"].items()}, temperature)
+        return cls(spec, {"*": path}, temperature)
+
+    @property
+    def label(self) -> str:
+        first = self.runtime("bank", None)
+        name = Path(self.spec.partition("@")[0]).stem
+        return name + (f" T={first.temperature:g}" if first.temperature is not None else "")
+
+    @property
+    def default_path(self) -> Path:
+        return self.models.get("*") or self.models.get("waltz") or next(iter(self.models.values()))
+
+    def runtime(self, mode: str, style: str | None) -> DanceRuntime:
+        path = self.models.get("*") or (self.models[style] if style else self.default_path)
+        key = (mode, path)
+        if key not in self._runtimes:
+            self._runtimes[key] = DanceRuntime(path, anchor_mode=mode, temperature=self.temperature)
+        return self._runtimes[key]
+
+
+def generate_rows(candidate: Candidate, items, seed: int) -> dict[str, list[dict]]:
     """items: dicts with audio, beats, style, frames. Rows: the model with each anchor mode, and
-    the default model fed the next item's song (scored against this item's beats)."""
+    with bank anchors fed the next item's song (scored against this item's beats)."""
     rows: dict[str, list[dict]] = {}
+    label = candidate.label
     for i, item in enumerate(items):
         other = items[(i + 1) % len(items)]
-        plan = [(MODEL_ROW, runtimes["bank"], item["audio"]),
-                ("model (generated anchors)", runtimes["generated"], item["audio"]),
-                ("model, no anchors", runtimes["off"], item["audio"]),
-                ("model fed another song", runtimes["bank"], other["audio"])]
-        for name, runtime, audio in plan:
-            poses, _ = dance_to_audio(audio, runtime, item["style"], seed, max_frames=item["frames"])
+        runtime = lambda mode: candidate.runtime(mode, item["style"])
+        plan = [(f"{label} (bank anchors)", runtime("bank"), item["audio"]),
+                (f"{label} (generated anchors)", runtime("generated"), item["audio"]),
+                (f"{label}, no anchors", runtime("off"), item["audio"]),
+                (f"{label} fed another song", runtime("bank"), other["audio"])]
+        for name, runtime_, audio in plan:
+            poses, _ = dance_to_audio(audio, runtime_, item["style"], seed, max_frames=item["frames"])
             if len(poses) < item["frames"]:  # a shorter other song: keep dancing to it looped
-                more, _ = dance_to_audio(audio, runtime, item["style"], seed + 1,
+                more, _ = dance_to_audio(audio, runtime_, item["style"], seed + 1,
                                          max_frames=item["frames"] - len(poses))
                 more[..., [0, 2]] += poses[-1:, :1, [0, 2]] - more[:1, :1, [0, 2]]
                 poses = np.concatenate([poses, more])
@@ -187,31 +240,69 @@ def markdown_table(rows: dict[str, dict], title: str) -> str:
     return "\n".join(lines)
 
 
+def model_facts(candidate: Candidate, bench: dict) -> dict:
+    """Step cost, size and training time of a candidate (the per-style set: summed / its waltz model)."""
+    paths = sorted(set(candidate.models.values()))
+    metas = [json.loads(p.with_suffix(".json").read_text()) for p in paths]
+    return {"label": candidate.label, "step_median_ms": bench["step"]["median_ms"],
+            "step_p99_ms": bench["step"]["p99_ms"],
+            "parameters": int(sum(m["parameters"] for m in metas)),
+            "onnx_mb": round(sum(p.stat().st_size for p in paths) / 1e6, 2),
+            "train_minutes": round(sum(m.get("train_time_s") or 0 for m in metas) / 60, 1),
+            "models": len(paths),
+            **{k: v for k, v in bench.items() if k.startswith("speedup")}}
+
+
+def facts_table(facts: list[dict]) -> str:
+    lines = ["**Cost** (one onnxruntime thread, `python -m realtime.dance.bench` per model)", "",
+             "| model | step median ms | step p99 ms | parameters | ONNX MB | training min (2 cores) |",
+             "|---|---|---|---|---|---|"]
+    for f in facts:
+        lines.append(f"| {f['label']} | {f['step_median_ms']:.3f} | {f['step_p99_ms']:.3f} | "
+                     f"{f['parameters']:,} | {f['onnx_mb']:.2f} | {f['train_minutes']:.1f} |")
+    return "\n".join(lines)
+
+
+def long_run_line(label: str, lr: dict) -> str:
+    return (f"**Long run, {label}**: {lr['minutes']} min in one stream (valid songs looped, waltz): "
+            f"finite {lr['finite']}, recoveries {lr['recoveries']}, max joint distance from pelvis "
+            f"{lr['max_joint_distance_from_pelvis_m']:.2f} m, pelvis height "
+            f"{lr['pelvis_height_range_m'][0]:.2f}–{lr['pelvis_height_range_m'][1]:.2f} m, freeze rate "
+            f"{lr['freeze_rate']:.3f}, motion energy per minute "
+            f"{lr['motion_energy_per_minute_m_per_s']} m/s (last/first {lr['energy_last_over_first']}), "
+            f"max travel {lr['max_travel_from_start_m']:.1f} m.")
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--model", default=str(DEFAULT_MODEL))
+    p.add_argument("--model", action="append", default=None,
+                   help="model SPEC (PATH.onnx, PATH.onnx@TEMPERATURE or a per-style set JSON); "
+                        f"repeat to compare side by side (default {DEFAULT_MODEL.name})")
     p.add_argument("--data", default=None)
     p.add_argument("--audio-dir", default=None, help="extra folder of audio (beats from *.beats)")
     p.add_argument("--long-minutes", type=float, default=10.0)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", default=None, help="JSON path (default: next to the model, *_eval.json)")
+    p.add_argument("--out", default=None, help="JSON path (default: next to the first model, "
+                   "*_eval.json, or models/comparison_eval.json for several)")
     p.add_argument("--no-store", action="store_true", help="do not write metrics into the model JSON")
     args = p.parse_args(argv)
-    model_path = Path(args.model)
+    specs = args.model or [str(DEFAULT_MODEL)]
     try:
         root = resolve_data_dir(args.data)
-        runtimes = {mode: DanceRuntime(model_path, anchor_mode=mode)
-                    for mode in ("bank", "generated", "off")}
-        runtime_on = runtimes["bank"]
+        candidates = [Candidate.parse(spec) for spec in specs]
+        for candidate in candidates:
+            for mode in ("bank", "generated", "off"):
+                for style in candidate.models:
+                    candidate.runtime(mode, None if style == "*" else style)
         train = load_dances(root, "train")
         valid = load_dances(root, "valid")
-    except (DataMissing, DanceModelError) as error:
+    except (DataMissing, DanceModelError, ValueError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
-    skeleton = runtime_on.skeleton
+    skeleton = candidates[0].runtime("bank", None).skeleton
     rng = np.random.default_rng(args.seed)
     began = time.time()
-    results: dict = {"model": str(model_path), "command": "python -m models.evaluate " + " ".join(
+    results: dict = {"models": specs, "command": "python -m models.evaluate " + " ".join(
         sys.argv[1:] if argv is None else argv), "fps": FPS, "clip_seconds": 20.0, "sets": {}}
 
     # -- valid split -----------------------------------------------------------------------------
@@ -228,7 +319,8 @@ def main(argv=None) -> int:
                                           "beats": d.beats} for d in valid],
             "nearest-neighbour retrieval by music": [
                 {"positions": retrieval_dance(d.mel, d.style, train), "beats": d.beats} for d in valid]}
-    rows.update(generate_rows(runtimes, items, args.seed))
+    for candidate in candidates:
+        rows.update(generate_rows(candidate, items, args.seed))
     table = {name: summarise(dances, ref_k, ref_g, skeleton) for name, dances in rows.items()}
     results["sets"]["valid"] = {"reference": "valid ground-truth clips", "rows": table}
     markdown = [markdown_table(table, f"Valid split ({len(valid)} dances, {len(ref_clips)} clips of "
@@ -241,7 +333,7 @@ def main(argv=None) -> int:
         train_clips = [c for d in train for c in M.clips(d.positions)]
         tr_k = np.stack([M.kinetic_features(c) for c in train_clips])
         tr_g = np.stack([M.geometric_features(c) for c in train_clips])
-        styles = runtime_on.styles
+        styles = candidates[0].runtime("bank", None).styles
         items = []
         for i, f in enumerate(files):
             info = sf.info(str(f))
@@ -255,42 +347,51 @@ def main(argv=None) -> int:
                        "mean pose (+1 mm jitter)": [
                            {"positions": mean_pose_dance(train, skeleton, it["frames"], rng),
                             "beats": it["beats"]} for it in items]}
-        folder_rows.update(generate_rows(runtimes, items, args.seed))
+        for candidate in candidates:
+            folder_rows.update(generate_rows(candidate, items, args.seed))
         folder_table = {n: summarise(d, tr_k, tr_g, skeleton) for n, d in folder_rows.items()}
         results["sets"][str(folder)] = {"reference": "train ground-truth clips",
                                         "styles": "cycled over files", "rows": folder_table}
         markdown.append(markdown_table(folder_table, f"{folder.name} ({len(items)} songs the model "
                                        f"never heard, styles cycled; FID reference = train clips)"))
 
-    # -- long run + cost -------------------------------------------------------------------------
-    if args.long_minutes > 0:
-        runtime_on.recoveries = 0
-        results["long_run"] = long_run(runtime_on, [it["audio"] for it in
-                                                    [{"audio": root / "audio" / f"{d.id}.ogg"}
-                                                     for d in valid]],
-                                       args.long_minutes, "waltz", args.seed)
-        lr = results["long_run"]
-        markdown.append(f"**Long run**: {lr['minutes']} min in one stream (valid songs looped, waltz): "
-                        f"finite {lr['finite']}, recoveries {lr['recoveries']}, max joint distance "
-                        f"from pelvis {lr['max_joint_distance_from_pelvis_m']:.2f} m, pelvis height "
-                        f"{lr['pelvis_height_range_m'][0]:.2f}–{lr['pelvis_height_range_m'][1]:.2f} m, "
-                        f"freeze rate {lr['freeze_rate']:.3f}, motion energy per minute "
-                        f"{lr['motion_energy_per_minute_m_per_s']} m/s (last/first "
-                        f"{lr['energy_last_over_first']}), max travel {lr['max_travel_from_start_m']:.1f} m.")
+    # -- long run + cost per model ---------------------------------------------------------------
     from realtime.dance.bench import run as bench
-    results["bench"] = bench(quick=False, model_path=model_path)
+    valid_audio = [root / "audio" / f"{d.id}.ogg" for d in valid]
+    results["per_model"] = {}
+    facts = []
+    for candidate in candidates:
+        entry: dict = {}
+        if args.long_minutes > 0:
+            runtime = candidate.runtime("bank", "waltz")
+            runtime.recoveries = 0
+            entry["long_run"] = long_run(runtime, valid_audio, args.long_minutes, "waltz", args.seed)
+            markdown.append(long_run_line(candidate.label, entry["long_run"]))
+        entry["bench"] = bench(quick=False, model_path=candidate.default_path,
+                               temperature=candidate.temperature)
+        entry["facts"] = model_facts(candidate, entry["bench"])
+        facts.append(entry["facts"])
+        results["per_model"][candidate.label] = entry
+    markdown.append(facts_table(facts))
     results["evaluation_wall_s"] = round(time.time() - began, 1)
-    out = Path(args.out) if args.out else model_path.with_name(model_path.stem + "_eval.json")
+    default_out = (candidates[0].default_path.with_name(candidates[0].default_path.stem + "_eval.json")
+                   if len(candidates) == 1 else DEFAULT_MODEL.with_name("comparison_eval.json"))
+    out = Path(args.out) if args.out else default_out
     markdown.append(NOTES)
     out.write_text(json.dumps(results, indent=1))
     md_path = out.with_suffix(".md")
     md_path.write_text("\n\n".join(markdown) + "\n")
     if not args.no_store:
-        meta_path = model_path.with_suffix(".json")
-        meta = json.loads(meta_path.read_text())
-        meta["metrics"] = {"valid": table.get(MODEL_ROW), "long_run": results.get("long_run"),
-                           "bench": results["bench"], "evaluation": out.name}
-        meta_path.write_text(json.dumps(meta, separators=(",", ":")))
+        for candidate in candidates:
+            if candidate.temperature is not None or "*" not in candidate.models:
+                continue  # store only what the model does at its own default settings
+            meta_path = candidate.default_path.with_suffix(".json")
+            meta = json.loads(meta_path.read_text())
+            entry = results["per_model"][candidate.label]
+            meta["metrics"] = {"valid": table.get(f"{candidate.label} (bank anchors)"),
+                               "long_run": entry.get("long_run"), "bench": entry["bench"],
+                               "evaluation": out.name}
+            meta_path.write_text(json.dumps(meta, separators=(",", ":")))
     print("\n\n".join(markdown))
     print(f"\nwrote {out} and {md_path} in {results['evaluation_wall_s']} s")
     return 0

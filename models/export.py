@@ -19,7 +19,6 @@ import numpy as np
 import torch
 from torch import nn
 
-from models.cdhc import CDHCDancer
 from models.data import DataMissing, read_manifest, resolve_data_dir
 from models.train import ARCHS
 from realtime.mel import MelConfig
@@ -43,18 +42,18 @@ class StepGraph(nn.Module):
 
 
 class WindowGraph(nn.Module):
-    """Whole window, last frame's pose: what recompute-per-frame inference costs.
+    """Whole window, last frame's output: what recompute-per-frame inference costs.
 
     The latched anchors come in precomputed (ONNX has no cummax); that gather is negligible.
     """
 
-    def __init__(self, model: CDHCDancer) -> None:
+    def __init__(self, model) -> None:
         super().__init__()
         self.model = model
 
     def forward(self, prev_pose, mel, beat, style, fired, anchor_valid, anchor):
         pred, _ = self.model(prev_pose, mel, beat, style, fired, anchor_valid, latched_anchor=anchor)
-        return self.model.denormalise(pred[:, -1])
+        return pred[:, -1]
 
 
 def load_checkpoint(path: Path):
@@ -82,14 +81,14 @@ def export_step(model, path: Path) -> list[str]:
     return state_in
 
 
-def export_window(model: CDHCDancer, path: Path, frames: int) -> None:
+def export_window(model, path: Path, frames: int) -> None:
     cfg = model.config
     example = (torch.zeros(1, frames, FEATURES), torch.zeros(1, frames, cfg.n_mels),
                torch.zeros(1, frames, cfg.beat_features), torch.zeros(1, frames, cfg.n_styles),
                torch.zeros(1, frames), torch.zeros(1, frames), torch.zeros(1, frames, FEATURES))
     names = ["prev_pose", "mel", "beat", "style", "fired", "anchor_valid", "anchor"]
     torch.onnx.export(WindowGraph(model), example, str(path), dynamo=False, input_names=names,
-                      output_names=["pose"], opset_version=17,
+                      output_names=["output"], opset_version=17,
                       dynamic_axes={n: {1: "frames"} for n in names})
 
 

@@ -22,8 +22,8 @@ def _percentiles(samples: list[float]) -> dict:
     return {"median_ms": round(float(np.median(ms)), 4), "p99_ms": round(float(np.percentile(ms, 99)), 4)}
 
 
-def run(quick: bool = True, model_path: Path = DEFAULT_MODEL) -> dict:
-    runtime = DanceRuntime(model_path)
+def run(quick: bool = True, model_path: Path = DEFAULT_MODEL, temperature: float | None = None) -> dict:
+    runtime = DanceRuntime(model_path, temperature=temperature)
     rng = np.random.default_rng(0)
     frames = 300 if quick else 3000
     mel = rng.normal(-3.0, 2.0, (frames, 80)).astype(np.float32)
@@ -44,9 +44,11 @@ def run(quick: bool = True, model_path: Path = DEFAULT_MODEL) -> dict:
         options.intra_op_num_threads = options.inter_op_num_threads = 1
         session = ort.InferenceSession(str(window_path), options, providers=["CPUExecutionProvider"])
         wanted = {i.name for i in session.get_inputs()}  # unused inputs are pruned at export
-        # the receptive field, and 1024 frames (41 s) of history as Listen to Dance re-ran it
-        for label, width in (("recompute_receptive_field", runtime.meta["receptive_field_frames"]),
-                             ("recompute_1024_frames", 1024)):
+        # the receptive field (a recurrent model has none), and 1024 frames (41 s) of history
+        # as Listen to Dance re-ran it
+        widths = [("recompute_receptive_field", runtime.meta["receptive_field_frames"]),
+                  ("recompute_1024_frames", 1024)]
+        for label, width in [(label, width) for label, width in widths if width]:
             feeds = {"prev_pose": np.zeros((1, width, 64), np.float32),
                      "mel": rng.normal(-3.0, 2.0, (1, width, 80)).astype(np.float32),
                      "beat": np.zeros((1, width, 4), np.float32),
