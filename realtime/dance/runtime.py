@@ -166,6 +166,8 @@ class DanceRuntime:
         self._anchor = np.zeros((1, FEATURES), np.float32)
         self._anchor_valid = np.zeros((1, 1), np.float32)
         self._proposal = np.zeros((1, FEATURES), np.float32)
+        self._feed_beat = np.zeros((1, 4), np.float32)
+        self._feed_fired = np.zeros((1, 1), np.float32)
         self._rng = np.random.default_rng(self.seed)
         self._noise_rng = np.random.default_rng((self.seed, 1))
         self.mixture: np.ndarray | None = None
@@ -192,6 +194,11 @@ class DanceRuntime:
         out[VELOCITY] = energy * features[VELOCITY]
         out[TURN] = energy * features[TURN]
         return out
+
+    @property
+    def anchor_in_force(self) -> tuple[np.ndarray, float]:
+        """The anchor (z) the last frame was conditioned on, and whether one was in force."""
+        return self._anchor[0].copy(), float(self._anchor_valid[0, 0])
 
     def _seed_pose(self, style: np.ndarray) -> np.ndarray:
         poses = self.meta["seed_poses"]
@@ -230,11 +237,11 @@ class DanceRuntime:
                 fired = False  # the graph keeps our anchor instead of latching its proposal
         phase = min(max(float(beat.phase), 0.0), 1.0)  # scalars: math, not numpy (per-frame cost)
         period = min(max(float(beat.period_s), 0.2), 2.0)
-        beat_vec = np.array([[math.sin(2 * math.pi * phase), math.cos(2 * math.pi * phase), phase, period]],
-                            np.float32)
+        beat_vec = self._feed_beat  # feeds are preallocated: small numpy arrays cost per frame
+        beat_vec[0] = (math.sin(2 * math.pi * phase), math.cos(2 * math.pi * phase), phase, period)
+        self._feed_fired[0, 0] = 1.0 if fired else 0.0
         feeds = {"prev_pose": self._prev, "mel": np.asarray(mel_frame, np.float32).reshape(1, -1),
-                 "beat": beat_vec, "style": style.reshape(1, -1).astype(np.float32),
-                 "fired": np.array([[1.0 if fired else 0.0]], np.float32),
+                 "beat": beat_vec, "style": style.reshape(1, -1), "fired": self._feed_fired,
                  "anchor_valid": self._anchor_valid, "anchor_in": self._anchor}
         if self._samples:
             feeds["gumbel"] = self._noise_rng.gumbel(size=(1, self._mixtures)).astype(np.float32)
@@ -246,7 +253,7 @@ class DanceRuntime:
         states = outputs[self._n_outputs:]
         if self._samples:
             self.mixture = outputs[3]
-        if not np.all(np.isfinite(pose)):  # keep the show going: restart the dance in place
+        if not math.isfinite(float(pose.sum())):  # keep the show going: restart the dance in place
             self.recoveries += 1
             xz, theta = self._integrator.xz, self._integrator.theta
             self.reset()
@@ -256,6 +263,5 @@ class DanceRuntime:
         else:
             self._anchor, self._states, self._prev = anchor, states, pose
         self.features = pose[0]
-        self.anchor_in_force = (self._anchor[0].copy(), float(self._anchor_valid[0, 0]))
         self.frame += 1
         return self._integrator.process(self._energised(pose[0], min(max(float(energy), 0.0), 2.0)))
