@@ -74,6 +74,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, default=None, metavar="SECONDS",
                    help="stop after this much audio (default: the whole file; live runs until stopped)")
     p.add_argument("--seed", type=int, default=0, help="dance seed (same seed + same audio = same dance)")
+    p.add_argument("--temperature", type=float, default=None, metavar="T",
+                   help="sampling temperature of a sampling model (the LSTM-MDN), 0..2: 0 = always "
+                        "its most likely pose, 1 = as trained (default: the model's own)")
     p.add_argument("--config", type=Path, default=None, metavar="FILE.toml", help="read flags from a TOML file")
     p.add_argument("--version", action="version", version=f"choreo {version()}")
     return p
@@ -171,7 +174,7 @@ def build_show(args: argparse.Namespace) -> Show:
         raise UsageError(f"--fps {args.fps} is out of range")
     source, label, audio_path = open_source(args)
     runtime = DanceRuntime(args.model, fps=args.fps, mel_config=MelConfig(source.sample_rate, args.fps),
-                           joint_names=list(JOINT_NAMES), seed=args.seed)
+                           joint_names=list(JOINT_NAMES), seed=args.seed, temperature=args.temperature)
     stage = StageSink(args.fps, RenderStyle().pulse_decay_s, keep_history=args.record is not None)
     sinks: list = [stage]
     targets = [t for t in (args.osc or [DEFAULT_OSC]) if t.lower() != "none"]
@@ -197,6 +200,7 @@ def report(show: Show, args: argparse.Namespace, wall_s: float) -> dict:
     seconds = stats.frames / args.fps
     out = {
         "version": version(), "input": show.input_label, "model": str(args.model),
+        "temperature": show.engine.runtime.temperature,
         "style": show.engine.state.blend, "fps": args.fps, "frames": stats.frames,
         "danced_seconds": round(seconds, 2), "beats": stats.beats,
         "tempo_bpm": round(stats.last_bpm, 1), "idle_frames": stats.idle_frames,

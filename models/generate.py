@@ -1,7 +1,7 @@
 """Dance to an audio file through exactly the live path.
 
 `python -m models.generate AUDIO --out poses.npy [--model models/cdhc.onnx --style waltz|cha-cha=0.5,waltz=0.5
- --seed 0 --fps 25 --anchors bank|generated|off]`
+ --seed 0 --fps 25 --anchors bank|generated|off --temperature T]`
 
 FileSource (realtime=False) -> the show's Engine (StreamingMel + BeatTracker -> BeatClock ->
 DanceRuntime), one pose per video frame from t = 0: float32 [frames, 21, 3], metres, y up, skeleton.json joint order.
@@ -64,13 +64,16 @@ def main(argv=None) -> int:
     p.add_argument("--model", default=str(DEFAULT_MODEL))
     p.add_argument("--style", default="waltz", help="a style name or a blend like cha-cha=0.5,waltz=0.5")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--temperature", type=float, default=None,
+                   help="sampling temperature of a sampling model (default: the model's own)")
     p.add_argument("--fps", type=int, default=25)
     p.add_argument("--anchors", default="bank", choices=["bank", "generated", "off"],
                    help="beat-pose anchors: snapped to real key poses (default), the raw generator "
                         "proposal, or none (ablations)")
     args = p.parse_args(argv)
     try:
-        runtime = DanceRuntime(args.model, fps=args.fps, anchor_mode=args.anchors, seed=args.seed)
+        runtime = DanceRuntime(args.model, fps=args.fps, anchor_mode=args.anchors, seed=args.seed,
+                               temperature=args.temperature)
         poses, fired = dance_to_audio(args.audio, runtime, args.style, args.seed)
     except (DanceModelError, AudioInputError, ValueError) as error:
         print(f"error: {error}", file=sys.stderr)

@@ -63,6 +63,7 @@ def test_version_and_help() -> None:
     (["--osc", "localhost:99999"], "99999"),
     (["--fps", "0"], "fps"),
     (["--osc-schema", "xml"], "invalid choice"),
+    (["--temperature", "5"], "temperature"),
 ])
 def test_bad_arguments_are_one_clear_line(args: list[str], message: str, groove_file: Path, model: Path) -> None:
     base = ["--input", str(groove_file), "--fast", "--headless", "--model", str(model), "--control-port", "0"]

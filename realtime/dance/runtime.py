@@ -147,6 +147,9 @@ class DanceRuntime:
                 raise ValueError("sampling temperature must be within 0..2")
             self.temperature = float(temperature)
             self._temperature = np.array([[self.temperature]], np.float32)
+        elif temperature is not None:
+            raise ValueError(f"{self.model_path.name} does not sample: a temperature applies to "
+                             f"sampling models (the LSTM-MDN) only")
         else:
             self.temperature = None
         self.anchor_mode = anchor_mode
