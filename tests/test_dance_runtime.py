@@ -63,6 +63,20 @@ def test_styles_blend_and_switch_while_dancing():
         parse_style("polka", runtime.styles)
 
 
+def test_a_live_style_switch_glides_without_a_jump():
+    """The switch's frames move no more than either style's own dancing (the style input fades)."""
+    runtime = DanceRuntime()
+    poses = dance(runtime, 200, lambda k: "waltz" if k < 100 else "cha-cha")
+    body = poses - poses[:, :1]
+    jump = np.linalg.norm(np.diff(body, axis=0), axis=-1).max(1)
+    steady = max(jump[50:99].max(), jump[125:].max())
+    assert jump[99:125].max() <= 1.25 * steady
+    weights = [runtime._style.copy()]
+    runtime.step(np.zeros(80, np.float32), BeatPhase(False, 0.5, 0.5), "waltz")
+    weights.append(runtime._style.copy())
+    assert 0 < weights[1][runtime.styles.index("waltz")] < 0.5  # on its way, not there at once
+
+
 def test_anchors_change_the_dance_only_after_a_beat():
     runs = {mode: dance(DanceRuntime(anchor_mode=mode), 60, "tango", fire_every=24, first_beat=10)
             for mode in ("bank", "generated", "off")}

@@ -175,12 +175,14 @@ class DanceRuntime:
         self._noise_rng = np.random.default_rng((self.seed, 1))
         self.mixture: np.ndarray | None = None
         self._prev = None
+        self._style: np.ndarray | None = None
         self._integrator = RootIntegrator(self.skeleton)
         self.frame = 0
         self.features = np.zeros(FEATURES, np.float32)
         self._centre: np.ndarray | None = None
 
     ENERGY_CENTRE_FRAMES = 25  # the pose energy scales around: a running mean over about 1 s
+    STYLE_FADE_FRAMES = 6      # style changes glide: 95 % of the way in 18 frames (0.7 s at 25 fps)
 
     def _energised(self, features: np.ndarray, energy: float) -> np.ndarray:
         """Scale the motion around its running centre (bone directions, pelvis height, travel and
@@ -227,11 +229,17 @@ class DanceRuntime:
         """One video frame -> pose [21, 3] float32 (metres, y up, skeleton.json order).
 
         `energy` (0..2, 1 = as trained) scales how far the output moves from its running centre."""
-        style = parse_style(style_weights, self.styles) if not (
+        target = parse_style(style_weights, self.styles) if not (
             isinstance(style_weights, np.ndarray) and style_weights.dtype == np.float32
             and style_weights.shape == (len(self.styles),)) else style_weights
         if self._prev is None:
-            self._prev = self._seed_pose(style)
+            self._style = target.copy()
+            self._prev = self._seed_pose(target)
+        elif not np.array_equal(target, self._style):  # a style change crossfades, never jumps
+            self._style += (target - self._style) / self.STYLE_FADE_FRAMES
+            if np.abs(target - self._style).max() < 1e-3:
+                self._style[:] = target
+        style = self._style
         fired = bool(beat.fired) and self.anchor_mode != "off"
         if fired:
             self._anchor_valid[:] = 1.0
