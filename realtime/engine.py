@@ -98,6 +98,9 @@ class Engine:
         self._last_bpm = 120.0
         self._idle_phase = 0.0
         self._held_pose: np.ndarray | None = None
+        self._unheard: list[np.ndarray] = []  # blocks since the last frame, not yet given to the tracker
+        self._style_key: tuple = ()
+        self._style_cache: tuple[np.ndarray, tuple[float, ...], str] = (np.zeros(0, np.float32), (), "")
 
     # -- the loop --------------------------------------------------------------------------------
     def stop(self) -> None:
@@ -131,7 +134,19 @@ class Engine:
             self._rebase(block.start)  # the device came back: restart the analysis there
         self._expected_start = block.end
         frames = self.mel.process(block.samples)
-        self.beat_clock.process(self.tracker.process(block.samples, block.start))
+        if not len(frames):
+            # No frame ends here, so no one reads the beat yet: the tracker hears these samples
+            # with the block that completes the next frame (one call per frame, not per block).
+            self._unheard.append(block.samples)
+            self._cost_since_frame += time.perf_counter() - began
+            return
+        if self._unheard:
+            self._unheard.append(block.samples)
+            samples = np.concatenate(self._unheard)
+            self._unheard.clear()
+            self.beat_clock.process(self.tracker.process(samples, block.end - samples.size))
+        else:
+            self.beat_clock.process(self.tracker.process(block.samples, block.start))
         first = self.mel.frames_emitted - len(frames)
         for offset, mel_frame in enumerate(frames):
             k = first + offset
@@ -149,6 +164,7 @@ class Engine:
         self.mel.reset()
         self.tracker.reset()
         self.beat_clock.reset()
+        self._unheard.clear()
 
     def _emit_idle_frame(self) -> None:
         began = time.perf_counter()
@@ -160,10 +176,22 @@ class Engine:
         self._emit(self.stats.frames, self._silent_mel, beat, idle=True, began=began)
         self._needs_rebase = True  # whatever audio comes next starts a new analysis origin
 
+    def _style(self) -> tuple[np.ndarray, tuple[float, ...], str]:
+        """The blend as the runtime takes it, as the frame carries it, and the dominant style;
+        rebuilt only when the control weights change (building them cost a quarter of a frame's
+        engine overhead)."""
+        key = tuple(self.state.weights.items())
+        if key != self._style_key:
+            blend = self.state.blend
+            weights = np.array([blend[name] for name in self.runtime.styles], np.float32)
+            weights.flags.writeable = False  # shared by every frame until the blend changes
+            self._style_cache = (weights, tuple(weights.tolist()), self.state.style)
+            self._style_key = key
+        return self._style_cache
+
     def _emit(self, index: int, mel_frame: np.ndarray, beat: BeatPhase, idle: bool, began: float) -> None:
         self._apply_control()
-        blend = self.state.blend
-        weights = np.array([blend[name] for name in self.runtime.styles], np.float32)
+        weights, style_weights, style = self._style()
         pose = self.runtime.step(mel_frame, beat, weights, energy=self.state.energy)
         if self.state.hold and self._held_pose is not None:
             pose = self._held_pose
@@ -182,7 +210,7 @@ class Engine:
             beat_index = self.stats.beats
         frame = ShowFrame(index=index, time=index / self.fps, pose=pose, beat_index=beat_index,
                           bpm=bpm, confidence=confidence, phase=float(beat.phase),
-                          style=self.state.style, style_weights=tuple(float(w) for w in weights),
+                          style=style, style_weights=style_weights,
                           energy=self.state.energy, idle=idle, level=float(mel_frame.max()))
         for sink in self.sinks:
             try:

@@ -29,16 +29,20 @@ class BeatClock:
         self._pending.extend(states)
 
     def frame(self, boundary: int) -> BeatPhase:
-        """BeatPhase for the video frame that ends at sample `boundary`."""
+        """BeatPhase for the video frame that ends at sample `boundary`.
+
+        States come in clock order (the tracker's), so those due are a prefix of the pending list."""
+        pending = self._pending
+        due = 0
         fired = False
-        keep = []
-        for state in self._pending:
-            if state.sample <= boundary:
-                fired = fired or bool(state.beat)
-                self._latest = state
-            else:
-                keep.append(state)
-        self._pending = keep
+        for state in pending:
+            if state.sample > boundary:
+                break
+            fired = fired or bool(state.beat)
+            due += 1
+        if due:
+            self._latest = pending[due - 1]
+            del pending[:due]
         state = self._latest
         if state is None or not state.bpm or state.bpm <= 0:
             return BeatPhase(fired, 0.0, 60.0 / self.default_bpm)
