@@ -144,12 +144,14 @@ def open_source(args: argparse.Namespace):
             choice = "live" if list_devices() else "demo"
         except AudioInputError:
             choice = "demo"
-    block = 1024
     if choice == "live":
         source = LiveSource(device=args.device, sample_rate=args.sample_rate)
         return source, f"live: {source.device_name}", None
     # A headless render of a file has no one watching in real time: it runs as fast as it goes.
     paced = not args.fast and not (args.headless and args.record is not None)
+    # Paced, a block is the latency to the first frame; unpaced, bigger blocks batch the analysis
+    # (frames are the same at any block size) and match what `realtime.bench`'s replay measures.
+    block = 1024 if paced else 4096
     if choice == "demo":
         seconds = args.duration or DEMO_SECONDS
         source = FileSource(demo_groove_wav(44100, seconds, args.seed), block_size=block, realtime=paced)
