@@ -176,6 +176,7 @@ class DanceRuntime:
         self.mixture: np.ndarray | None = None
         self._prev = None
         self._style: np.ndarray | None = None
+        self._settled: np.ndarray | None = None
         self._integrator = RootIntegrator(self.skeleton)
         self.frame = 0
         self.features = np.zeros(FEATURES, np.float32)
@@ -217,8 +218,9 @@ class DanceRuntime:
         """A real beat pose near the proposal, from a style drawn by the style weights."""
         names = [n for n in self.styles if n in self._bank]
         weights = np.array([style[self.styles.index(n)] for n in names], np.float64)
-        name = names[self._rng.choice(len(names), p=weights / weights.sum())] \
-            if weights.sum() > 0 else names[0]
+        cdf = weights.cumsum()  # an inverse-CDF draw: rng.choice(p=...) costs 5x more per beat
+        name = names[int(cdf.searchsorted(self._rng.random() * cdf[-1], side="right"))] \
+            if cdf[-1] > 0 else names[0]
         bank = self._bank[name]
         distance = np.abs(bank[:, :MATCH_DIMS] - proposal[:, :MATCH_DIMS]).sum(1)
         nearest = np.argsort(distance)[:BANK_CHOICES]
@@ -233,12 +235,15 @@ class DanceRuntime:
             isinstance(style_weights, np.ndarray) and style_weights.dtype == np.float32
             and style_weights.shape == (len(self.styles),)) else style_weights
         if self._prev is None:
-            self._style = target.copy()
+            self._style, self._settled = target.copy(), target
             self._prev = self._seed_pose(target)
-        elif not np.array_equal(target, self._style):  # a style change crossfades, never jumps
+        elif not (target is self._settled and not target.flags.writeable) and \
+                not np.array_equal(target, self._style):
+            # a style change crossfades, never jumps
             self._style += (target - self._style) / self.STYLE_FADE_FRAMES
             if np.abs(target - self._style).max() < 1e-3:
                 self._style[:] = target
+                self._settled = target  # the engine passes one read-only array while nothing changes
         style = self._style
         fired = bool(beat.fired) and self.anchor_mode != "off"
         if fired:
