@@ -8,9 +8,10 @@ any folder of audio (beats from `<name>.beats` if present). Also a long run (def
 step-cost benchmark per model. Writes JSON + markdown and stores the headline metrics in each
 evaluated model's JSON (at its default temperature).
 
-SPEC: `models/x.onnx`, `models/x.onnx@0.5` (a sampling model at temperature 0.5), or a per-style
-set `models/x_per_style.json` (one model per style, Follow the Music's per-style weights), also
-with `@T`. Repeat `--model` to compare in one run.
+SPEC: `models/x.onnx`, `models/x.onnx@0.5` (a sampling model at temperature 0.5; `@0.5,iid` draws
+its noise independently every frame, the sampling ablation), or a per-style set
+`models/x_per_style.json` (one model per style, Follow the Music's per-style weights), also with
+`@T`. Repeat `--model` to compare in one run.
 """
 
 from __future__ import annotations
@@ -116,15 +117,19 @@ class Candidate:
     spec: str
     models: dict[str, Path]          # style -> step model; "*" = one model for every style
     temperature: float | None = None
+    smooth: bool = True
     _runtimes: dict = field(default_factory=dict)
 
     @classmethod
     def parse(cls, spec: str) -> "Candidate":
-        path_text, _, temp = spec.partition("@")
+        path_text, _, options = spec.partition("@")
+        temp, _, mode = options.partition(",")
         try:
             temperature = float(temp) if temp else None
         except ValueError:
             raise DanceModelError(f"bad temperature in model spec {spec!r} (use PATH@0.7)") from None
+        if mode not in ("", "iid"):
+            raise DanceModelError(f"bad sampling option {mode!r} in model spec {spec!r} (use iid)")
         path = Path(path_text)
         if path.suffix == ".json":
             try:
@@ -133,14 +138,16 @@ class Candidate:
                 raise DanceModelError(f"cannot read style set {path}: {error}") from None
             if data.get("format") != STYLE_SET_FORMAT:
                 raise DanceModelError(f"{path} is not a {STYLE_SET_FORMAT} file")
-            return cls(spec, {k: path.parent / v for k, v in data["models"].items()}, temperature)
-        return cls(spec, {"*": path}, temperature)
+            return cls(spec, {k: path.parent / v for k, v in data["models"].items()}, temperature,
+                       mode != "iid")
+        return cls(spec, {"*": path}, temperature, mode != "iid")
 
     @property
     def label(self) -> str:
         first = self.runtime("bank", None)
         name = Path(self.spec.partition("@")[0]).stem
-        return name + (f" T={first.temperature:g}" if first.temperature is not None else "")
+        return name + (f" T={first.temperature:g}" if first.temperature is not None else "") + \
+            ("" if self.smooth else " iid noise")
 
     @property
     def default_path(self) -> Path:
@@ -150,7 +157,8 @@ class Candidate:
         path = self.models.get("*") or (self.models[style] if style else self.default_path)
         key = (mode, path)
         if key not in self._runtimes:
-            self._runtimes[key] = DanceRuntime(path, anchor_mode=mode, temperature=self.temperature)
+            self._runtimes[key] = DanceRuntime(path, anchor_mode=mode, temperature=self.temperature,
+                                               smooth=self.smooth)
         return self._runtimes[key]
 
 
@@ -383,7 +391,7 @@ def main(argv=None) -> int:
     md_path.write_text("\n\n".join(markdown) + "\n")
     if not args.no_store:
         for candidate in candidates:
-            if candidate.temperature is not None or "*" not in candidate.models:
+            if candidate.temperature is not None or not candidate.smooth or "*" not in candidate.models:
                 continue  # store only what the model does at its own default settings
             meta_path = candidate.default_path.with_suffix(".json")
             meta = json.loads(meta_path.read_text())

@@ -26,6 +26,11 @@ from realtime.pose import FEATURES, Skeleton, encode
 
 FORMAT = "choreo-dance-step-v1"
 BANK_PER_STYLE = 64
+# How the runtime draws a sampling model's noise (chosen on valid; see README "LSTM-MDN"): the
+# normal noise is AR(1) with this frame-to-frame correlation (each frame's marginal is still
+# N(0, 1)) and the Gumbel vector that picks the mixture component is kept with this probability
+# per frame. Independent draws every frame make the dance jitter (FID_k x50 at T = 0.5).
+SAMPLING = {"temperature": 0.5, "noise_correlation": 0.99, "component_hold": 0.95}
 
 
 class StepGraph(nn.Module):
@@ -130,7 +135,7 @@ def metadata(model, meta: dict, onnx_path: Path, checkpoint: Path) -> dict:
             "styles": meta["styles"], "skeleton": meta["skeleton"], "config": meta["config"],
             "inputs": [name for name, _ in model.step_inputs()],
             "outputs": list(model.step_outputs),
-            "temperature": getattr(model.config, "default_temperature", None),
+            "sampling": SAMPLING if model.arch == "lstm_mdn" else None,
             "trained_styles": meta.get("trained_styles", meta["styles"]),
             "state_shapes": [list(s) for s in model.state_shapes()],
             "receptive_field_frames": model.receptive_field(), "parameters": meta["parameters"],

@@ -8,8 +8,9 @@ mixture density network: K Gaussians N(mu_k, sigma_k^2 I) over the normalised po
 
 Sampling is part of the network so the ONNX step graph is the whole live path: a component is
 picked by Gumbel-max on logits / temperature, then pose = mu_k + temperature * sigma_k * noise.
-The Gumbel and normal noise are inputs, drawn by the runtime's seeded generator: deterministic
-for a seed, and the graph itself stays a pure function for the parity test.
+The Gumbel and normal noise are inputs, drawn by the runtime's seeded generator (how: the
+model's metadata "sampling"): deterministic for a seed, and the graph stays a pure function for
+the parity test.
 """
 
 from __future__ import annotations
@@ -36,7 +37,6 @@ class LSTMMDNConfig:
     n_mels: int = 80
     n_styles: int = 4
     beat_features: int = 4
-    default_temperature: float = 0.7
     kinematic_weight: float = 0.1  # DanceAnyWay pose/velocity/knee terms on the mixture mean
 
     def to_dict(self) -> dict:
@@ -44,7 +44,9 @@ class LSTMMDNConfig:
 
     @classmethod
     def from_dict(cls, data: dict) -> "LSTMMDNConfig":
-        return cls(**data)
+        """Known fields only: sampling settings moved to the export metadata (older checkpoints
+        still carry a `default_temperature`)."""
+        return cls(**{k: v for k, v in data.items() if k in cls.__dataclass_fields__})
 
 
 class LSTMMDNDancer(nn.Module):

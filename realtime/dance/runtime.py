@@ -12,7 +12,11 @@ poses shipped in the metadata (style drawn by the style weights; choice seeded).
 the raw proposal, "off" never sets an anchor (the ablations in models.evaluate).
 
 Sampling models (the LSTM-MDN) take their randomness as graph inputs: the runtime draws the Gumbel
-and normal noise from its own generator, seeded per dance, and sets the sampling temperature.
+and normal noise from its own generator, seeded per dance, and sets the sampling temperature. The
+metadata's "sampling" says how: the normal noise is AR(1) over frames (`noise_correlation`; each
+frame's marginal stays N(0, 1)) and the component-picking Gumbel vector is kept from frame to frame
+with probability `component_hold`; independent draws each frame make the dance jitter. `smooth=False`
+draws independently (the ablation in models.evaluate).
 """
 
 from __future__ import annotations
@@ -112,7 +116,8 @@ class DanceRuntime:
 
     def __init__(self, model_path: str | Path = DEFAULT_MODEL, fps: int = 25,
                  mel_config: MelConfig | None = None, joint_names: list[str] | None = None,
-                 anchor_mode: str = "bank", seed: int = 0, temperature: float | None = None) -> None:
+                 anchor_mode: str = "bank", seed: int = 0, temperature: float | None = None,
+                 smooth: bool = True) -> None:
         if anchor_mode not in ANCHOR_MODES:
             raise ValueError(f"anchor mode must be one of {', '.join(ANCHOR_MODES)}")
         self.model_path = Path(model_path)
@@ -142,11 +147,15 @@ class DanceRuntime:
         self._samples = "gumbel" in names
         if self._samples:
             self._mixtures = int(self.meta["config"]["mixtures"])
-            temperature = self.meta.get("temperature") if temperature is None else temperature
-            if temperature is None or not 0.0 <= float(temperature) <= 2.0:
+            sampling = self.meta.get("sampling") or {}
+            temperature = sampling.get("temperature", 1.0) if temperature is None else temperature
+            if not 0.0 <= float(temperature) <= 2.0:
                 raise ValueError("sampling temperature must be within 0..2")
             self.temperature = float(temperature)
             self._temperature = np.array([[self.temperature]], np.float32)
+            self._correlation = float(sampling.get("noise_correlation", 0.0)) if smooth else 0.0
+            self._hold = float(sampling.get("component_hold", 0.0)) if smooth else 0.0
+            self._innovation = math.sqrt(1.0 - self._correlation ** 2)
         elif temperature is not None:
             raise ValueError(f"{self.model_path.name} does not sample: a temperature applies to "
                              f"sampling models (the LSTM-MDN) only")
@@ -173,6 +182,8 @@ class DanceRuntime:
         self._feed_fired = np.zeros((1, 1), np.float32)
         self._rng = np.random.default_rng(self.seed)
         self._noise_rng = np.random.default_rng((self.seed, 1))
+        self._gumbel: np.ndarray | None = None
+        self._noise: np.ndarray | None = None
         self.mixture: np.ndarray | None = None
         self._prev = None
         self._style: np.ndarray | None = None
@@ -260,8 +271,13 @@ class DanceRuntime:
                  "beat": beat_vec, "style": style.reshape(1, -1), "fired": self._feed_fired,
                  "anchor_valid": self._anchor_valid, "anchor_in": self._anchor}
         if self._samples:
-            feeds["gumbel"] = self._noise_rng.gumbel(size=(1, self._mixtures)).astype(np.float32)
-            feeds["noise"] = self._noise_rng.standard_normal((1, FEATURES), np.float32)
+            rng = self._noise_rng
+            if self._gumbel is None or rng.random() >= self._hold:
+                self._gumbel = rng.gumbel(size=(1, self._mixtures)).astype(np.float32)
+            fresh = rng.standard_normal((1, FEATURES), np.float32)
+            self._noise = fresh if self._noise is None else \
+                self._correlation * self._noise + self._innovation * fresh
+            feeds["gumbel"], feeds["noise"] = self._gumbel, self._noise
             feeds["temperature"] = self._temperature
         feeds.update(zip(self._state_names, self._states))
         outputs = self.session.run(self._output_names, feeds)
