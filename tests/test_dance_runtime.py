@@ -195,3 +195,23 @@ def test_generate_bad_input_is_one_line_error(tmp_path):
     assert result.returncode == 2 and "unknown style" in result.stderr
     result = run_generate(audio, "--out", tmp_path / "x.npy", "--fps", "30")
     assert result.returncode == 2 and "fps" in result.stderr
+
+
+def test_mdn_noise_is_smooth_over_frames_and_iid_on_request():
+    """The LSTM-MDN's sampling noise is AR(1) across frames (its metadata), independent with smooth=False."""
+    path = REPO / "models" / "lstm_mdn.onnx"
+    lag1 = {}
+    for smooth in (True, False):
+        runtime = DanceRuntime(path, smooth=smooth)
+        noise, gumbel = [], []
+        for k in range(300):
+            runtime.step(np.zeros(80, np.float32), BeatPhase(k % 12 == 0, (k % 12) / 12, 0.48), "rumba")
+            noise.append(runtime._noise[0].copy())
+            gumbel.append(runtime._gumbel[0].copy())
+        n = np.asarray(noise)
+        lag1[smooth] = float(np.mean([np.corrcoef(n[:-1, i], n[1:, i])[0, 1] for i in range(n.shape[1])]))
+        held = np.mean([np.array_equal(a, b) for a, b in zip(gumbel[:-1], gumbel[1:])])
+        assert (held > 0.8) if smooth else (held == 0.0)
+        if not smooth:
+            assert 0.9 < float(n.std()) < 1.1  # standard normal draws
+    assert lag1[True] > 0.9 and abs(lag1[False]) < 0.15
