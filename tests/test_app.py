@@ -233,7 +233,9 @@ def test_capture_device_lost_and_back(tmp_path: Path, model: Path) -> None:
 
 
 def test_bare_demo_renders_a_video_without_a_display(tmp_path: Path, model: Path) -> None:
-    if model != REPO / "models" / "cdhc.onnx":
+    from realtime.dance import DEFAULT_MODEL
+
+    if model != DEFAULT_MODEL:
         pytest.skip("the bare demo uses the shipped model")
     env = {k: v for k, v in os.environ.items() if k != "DISPLAY"}
     env["JACK_DEFAULT_SERVER"] = "choreo-no-such-server"  # no capture device: the demo groove
