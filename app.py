@@ -210,6 +210,7 @@ def report(show: Show, args: argparse.Namespace, wall_s: float) -> dict:
         "sink_errors": stats.sink_errors, "wall_seconds": round(wall_s, 2),
         "realtime_factor": round(seconds / wall_s, 1) if wall_s > 0 else None,
         "input_health": health, "model_recoveries": show.engine.runtime.recoveries,
+        "model_stall_kicks": show.engine.runtime.kicks,
         **stats.cost_summary(),
         # Audio-to-output latency inside Choreo: waiting for the frame's last sample is at most one
         # frame; processing adds the frame cost. Measured end to end by `python -m realtime.bench`.

@@ -210,7 +210,7 @@ def long_run(runtime, audio_paths: list[Path], minutes: float, style: str, seed:
     extent = np.linalg.norm(poses - poses[:, :1], axis=-1).max()
     travel = np.linalg.norm(poses[:, 0, [0, 2]] - poses[:1, 0, [0, 2]], axis=-1)
     return {"minutes": round(len(poses) / FPS / 60, 2), "finite": bool(np.isfinite(poses).all()),
-            "recoveries": runtime.recoveries,
+            "recoveries": runtime.recoveries, "stall_kicks": runtime.kicks,
             "max_joint_distance_from_pelvis_m": float(extent),
             "pelvis_height_range_m": [float(poses[:, 0, 1].min()), float(poses[:, 0, 1].max())],
             "max_travel_from_start_m": float(travel.max()),
@@ -273,7 +273,8 @@ def facts_table(facts: list[dict]) -> str:
 
 def long_run_line(label: str, lr: dict) -> str:
     return (f"**Long run, {label}**: {lr['minutes']} min in one stream (valid songs looped, waltz): "
-            f"finite {lr['finite']}, recoveries {lr['recoveries']}, max joint distance from pelvis "
+            f"finite {lr['finite']}, recoveries {lr['recoveries']}, stall kicks {lr['stall_kicks']}, "
+            f"max joint distance from pelvis "
             f"{lr['max_joint_distance_from_pelvis_m']:.2f} m, pelvis height "
             f"{lr['pelvis_height_range_m'][0]:.2f}–{lr['pelvis_height_range_m'][1]:.2f} m, freeze rate "
             f"{lr['freeze_rate']:.3f}, motion energy per minute "
@@ -372,7 +373,7 @@ def main(argv=None) -> int:
         entry: dict = {}
         if args.long_minutes > 0:
             runtime = candidate.runtime("bank", "waltz")
-            runtime.recoveries = 0
+            runtime.recoveries = runtime.kicks = 0
             entry["long_run"] = long_run(runtime, valid_audio, args.long_minutes, "waltz", args.seed)
             markdown.append(long_run_line(candidate.label, entry["long_run"]))
         entry["bench"] = bench(quick=False, model_path=candidate.default_path,

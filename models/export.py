@@ -31,6 +31,9 @@ BANK_PER_STYLE = 64
 # N(0, 1)) and the Gumbel vector that picks the mixture component is kept with this probability
 # per frame. Independent draws every frame make the dance jitter (FID_k x50 at T = 0.5).
 SAMPLING = {"temperature": 0.5, "noise_correlation": 0.99, "component_hold": 0.95}
+# The LSTM-MDN can settle into a still attractor after minutes (realtime.dance.runtime): when its
+# bone directions move < 0.3 rad/s (healthy dancing: ~1.2) over ~2 s, the runtime zeroes its state.
+STALL_GUARD = {"frames": 50, "min_speed": 0.3}
 
 
 class StepGraph(nn.Module):
@@ -136,6 +139,7 @@ def metadata(model, meta: dict, onnx_path: Path, checkpoint: Path) -> dict:
             "inputs": [name for name, _ in model.step_inputs()],
             "outputs": list(model.step_outputs),
             "sampling": SAMPLING if model.arch == "lstm_mdn" else None,
+            "stall_guard": STALL_GUARD if model.arch == "lstm_mdn" else None,
             "trained_styles": meta.get("trained_styles", meta["styles"]),
             "state_shapes": [list(s) for s in model.state_shapes()],
             "receptive_field_frames": model.receptive_field(), "parameters": meta["parameters"],

@@ -23,7 +23,7 @@ def rollout_parity(model, onnx_path: Path, mel: np.ndarray, beat: np.ndarray,
                    fired: np.ndarray, style: np.ndarray, anchor_mode: str = "bank") -> float:
     """Max |ONNX - torch| over all pose features or mixture parameters (and latched anchors) of
     len(mel) frames."""
-    runtime = DanceRuntime(onnx_path, anchor_mode=anchor_mode)
+    runtime = DanceRuntime(onnx_path, anchor_mode=anchor_mode, stall_guard=False)  # the graph alone
     fed, produced, anchors, valid = [], [], [], []
     for k in range(len(mel)):
         fed_pose = runtime._prev if runtime._prev is not None else runtime._seed_pose(style)

@@ -215,3 +215,30 @@ def test_mdn_noise_is_smooth_over_frames_and_iid_on_request():
         if not smooth:
             assert 0.9 < float(n.std()) < 1.1  # standard normal draws
     assert lag1[True] > 0.9 and abs(lag1[False]) < 0.15
+
+
+def test_stall_guard_restarts_a_stalled_recurrent_state(tmp_path):
+    """The guard's threshold from the metadata: never met -> a kick every 2 windows, state zeroed."""
+    source = REPO / "models" / "lstm_mdn.onnx"
+    target = tmp_path / "m.onnx"
+    shutil.copy(source, target)
+    meta = json.loads(source.with_suffix(".json").read_text())
+    assert meta["stall_guard"]["min_speed"] > 0
+    for min_speed, expected in ((1e6, 5), (0.0, 0)):
+        meta["stall_guard"] = {"frames": 10, "min_speed": min_speed}
+        target.with_suffix(".json").write_text(json.dumps(meta))
+        runtime = DanceRuntime(target)
+        kicks_at = []
+        for k in range(101):
+            runtime.step(np.zeros(80, np.float32), BeatPhase(k % 12 == 0, (k % 12) / 12, 0.48), "tango")
+            if runtime.kicks > len(kicks_at):
+                kicks_at.append(k)
+                assert all(not s.any() for s in runtime._states)
+        assert len(kicks_at) == expected and runtime.kicks == expected
+        assert np.all(np.diff(kicks_at) == 20)
+    meta["stall_guard"] = {"frames": 10, "min_speed": 1e6}
+    target.with_suffix(".json").write_text(json.dumps(meta))
+    unguarded = DanceRuntime(target, stall_guard=False)
+    for k in range(50):
+        unguarded.step(np.zeros(80, np.float32), BeatPhase(False, 0.5, 0.48), "tango")
+    assert unguarded.kicks == 0

@@ -17,6 +17,12 @@ metadata's "sampling" says how: the normal noise is AR(1) over frames (`noise_co
 frame's marginal stays N(0, 1)) and the component-picking Gumbel vector is kept from frame to frame
 with probability `component_hold`; independent draws each frame make the dance jitter. `smooth=False`
 draws independently (the ablation in models.evaluate).
+
+A recurrent model can fall into a still attractor: after minutes of good dancing the LSTM-MDN
+sometimes stands nearly still (0.04 m/s) for minutes. The metadata's "stall_guard" catches it: when
+the model's own bone directions (before the energy control) change by less than `min_speed` rad/s
+on average over about `frames` frames, the recurrent state is zeroed, which restarts the dance from the current pose
+(one visible step), at most once per `frames`. `kicks` counts them; `stall_guard=False` turns it off.
 """
 
 from __future__ import annotations
@@ -117,7 +123,7 @@ class DanceRuntime:
     def __init__(self, model_path: str | Path = DEFAULT_MODEL, fps: int = 25,
                  mel_config: MelConfig | None = None, joint_names: list[str] | None = None,
                  anchor_mode: str = "bank", seed: int = 0, temperature: float | None = None,
-                 smooth: bool = True) -> None:
+                 smooth: bool = True, stall_guard: bool = True) -> None:
         if anchor_mode not in ANCHOR_MODES:
             raise ValueError(f"anchor mode must be one of {', '.join(ANCHOR_MODES)}")
         self.model_path = Path(model_path)
@@ -161,6 +167,10 @@ class DanceRuntime:
                              f"sampling models (the LSTM-MDN) only")
         else:
             self.temperature = None
+        guard = self.meta.get("stall_guard") if stall_guard else None
+        self._guard = (int(guard["frames"]), float(guard["min_speed"])) if guard else None
+        self.kicks = 0
+        self._fps = fps
         self.anchor_mode = anchor_mode
         self._bank = {name: np.asarray(poses, np.float32)
                       for name, poses in self.meta.get("anchor_bank", {}).items() if poses}
@@ -175,6 +185,9 @@ class DanceRuntime:
         if seed is not None:
             self.seed = seed
         self._states = [np.zeros(s, np.float32) for s in self.meta["state_shapes"]]
+        self._motion = np.inf  # running mean joint speed of the model's output, m/s
+        self._last_units: np.ndarray | None = None
+        self._since_kick = 0
         self._anchor = np.zeros((1, FEATURES), np.float32)
         self._anchor_valid = np.zeros((1, 1), np.float32)
         self._proposal = np.zeros((1, FEATURES), np.float32)
@@ -237,6 +250,24 @@ class DanceRuntime:
         nearest = np.argsort(distance)[:BANK_CHOICES]
         return bank[nearest[self._rng.integers(len(nearest))]][None].copy()
 
+    def _watch_stall(self, features: np.ndarray) -> None:
+        """Zero the recurrent state when the model's own motion has stalled (see the module doc).
+
+        Motion = mean change of the bone directions, rad/s: the model's output before the energy
+        control, without forward kinematics (per-frame cost)."""
+        frames, min_speed = self._guard
+        units = features[UNIT_SLICE]
+        if self._last_units is not None:
+            speed = float(np.abs(units - self._last_units).mean()) * 3.0 * self._fps
+            self._motion = speed if not math.isfinite(self._motion) else \
+                self._motion + (speed - self._motion) / frames
+        self._last_units = units
+        self._since_kick += 1
+        if self._motion < min_speed and self._since_kick >= 2 * frames:
+            self._states = [np.zeros(s, np.float32) for s in self.meta["state_shapes"]]
+            self._since_kick, self._motion = 0, np.inf
+            self.kicks += 1
+
     def step(self, mel_frame: np.ndarray, beat: BeatPhase,
              style_weights: np.ndarray | str | dict | None = None, energy: float = 1.0) -> np.ndarray:
         """One video frame -> pose [21, 3] float32 (metres, y up, skeleton.json order).
@@ -295,5 +326,7 @@ class DanceRuntime:
         else:
             self._anchor, self._states, self._prev = anchor, states, pose
         self.features = pose[0]
+        if self._guard is not None:
+            self._watch_stall(self.features)
         self.frame += 1
         return self._integrator.process(self._energised(pose[0], min(max(float(energy), 0.0), 2.0)))
