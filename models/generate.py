@@ -1,6 +1,6 @@
 """Dance to an audio file through exactly the live path.
 
-`python -m models.generate AUDIO --out poses.npy [--model models/cdhc.onnx --style waltz|cha-cha=0.5,waltz=0.5
+`python -m models.generate AUDIO --out poses.npy [--model models/lstm_mdn.onnx --style waltz|cha-cha=0.5,waltz=0.5
  --seed 0 --fps 25 --anchors bank|generated|off --temperature T]`
 
 FileSource (realtime=False) -> the show's Engine (StreamingMel + BeatTracker -> BeatClock ->

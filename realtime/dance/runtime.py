@@ -40,7 +40,7 @@ from realtime.mel import MelConfig
 from realtime.pose import FEATURES, HEIGHT, TURN, UNIT_SLICE, VELOCITY, RootIntegrator, Skeleton
 
 FORMAT = "choreo-dance-step-v1"
-DEFAULT_MODEL = Path(__file__).resolve().parents[2] / "models" / "cdhc.onnx"
+DEFAULT_MODEL = Path(__file__).resolve().parents[2] / "models" / "lstm_mdn.onnx"
 ANCHOR_MODES = ("bank", "generated", "off")
 BANK_CHOICES = 4          # snap to one of the 4 bank poses nearest the proposal
 MATCH_DIMS = FEATURES - 3  # compare link directions + height, not the instantaneous root motion
