@@ -21,8 +21,9 @@ draws independently (the ablation in models.evaluate).
 A recurrent model can fall into a still attractor: after minutes of good dancing the LSTM-MDN
 sometimes stands nearly still (0.04 m/s) for minutes. The metadata's "stall_guard" catches it: when
 the model's own bone directions (before the energy control) change by less than `min_speed` rad/s
-on average over about `frames` frames, the recurrent state is zeroed, which restarts the dance from the current pose
-(one visible step), at most once per `frames`. `kicks` counts them; `stall_guard=False` turns it off.
+on average over about `frames` frames, the recurrent state is zeroed, which restarts the dance from
+the current pose (one visible step), at most once per 2 x `frames`. `kicks` counts them;
+`stall_guard=False` turns it off.
 """
 
 from __future__ import annotations
