@@ -15,8 +15,9 @@ from dataclasses import asdict, dataclass, field
 import torch
 from torch import nn
 
+from models.dancer import Dancer
 from models.losses import pose_losses, weighted_pose_loss
-from realtime.pose import FEATURES, N_LINKS, body_positions
+from realtime.pose import FEATURES
 
 ENCODER_DILATIONS = (1, 3, 9, 27, 1, 3, 9, 27, 3, 3)
 DECODER_DILATIONS = (1, 3, 9, 27, 3, 3)
@@ -110,20 +111,16 @@ class Encoder(nn.Module):
         return x, new
 
 
-class CDHCDancer(nn.Module):
+class CDHCDancer(Dancer):
     """Skeleton encoder + audio encoder, gated fusion, anchor/style injection, CDHC decoder."""
 
     arch = "cdhc"
 
     def __init__(self, config: CDHCConfig, pose_mean, pose_std, mel_mean, mel_std,
                  link_lengths, ancestry) -> None:
-        super().__init__()
+        super().__init__(pose_mean, pose_std, mel_mean, mel_std, link_lengths, ancestry)
         self.config = config
         c = config.channels
-        for name, value in (("pose_mean", pose_mean), ("pose_std", pose_std), ("mel_mean", mel_mean),
-                            ("mel_std", mel_std), ("link_lengths", link_lengths),
-                            ("ancestry", ancestry)):
-            self.register_buffer(name, torch.as_tensor(value, dtype=torch.float32).clone())
         self.skeleton_encoder = Encoder(FEATURES, c, config.encoder_dilations, config.kernel)
         audio_in = config.n_mels + config.beat_features + config.n_styles
         self.audio_encoder = Encoder(audio_in, c, config.encoder_dilations, config.kernel)
@@ -136,22 +133,6 @@ class CDHCDancer(nn.Module):
                                   pointwise(c, c), nn.Tanh(), pointwise(c, FEATURES))
         self.anchor_generator = nn.Sequential(pointwise(2 * c + config.n_styles, c), nn.ReLU(),
                                               pointwise(c, c), nn.ReLU(), pointwise(c, FEATURES))
-
-    # -- shared pieces -------------------------------------------------------------------------
-    def normalise(self, features):
-        """Raw pose features [..., 64] -> z-scored."""
-        return (features - self.pose_mean) / self.pose_std
-
-    def denormalise(self, z):
-        """z-scored [..., 64] -> raw features with exact unit link vectors."""
-        raw = z * self.pose_std + self.pose_mean
-        units = raw[..., :3 * N_LINKS].reshape(raw.shape[:-1] + (N_LINKS, 3))
-        units = units / (units.pow(2).sum(-1, keepdim=True) + 1e-12).sqrt()
-        return torch.cat([units.flatten(-2), raw[..., 3 * N_LINKS:]], -1)
-
-    def body(self, features):
-        """Forward kinematics in the body frame (metres), same function as the runtime."""
-        return body_positions(features, self.link_lengths, self.ancestry)
 
     def _audio_input(self, mel, beat, style):
         return torch.cat([(mel - self.mel_mean) / self.mel_std, beat, style], -1)

@@ -22,8 +22,9 @@ import torch
 from torch import nn
 
 from models.cdhc import latch
+from models.dancer import Dancer
 from models.losses import pose_losses, weighted_pose_loss
-from realtime.pose import FEATURES, N_LINKS, body_positions
+from realtime.pose import FEATURES
 
 LOG_SIGMA_RANGE = (-6.0, 1.5)  # keeps the likelihood finite on near-deterministic dimensions
 
@@ -49,22 +50,18 @@ class LSTMMDNConfig:
         return cls(**{k: v for k, v in data.items() if k in cls.__dataclass_fields__})
 
 
-class LSTMMDNDancer(nn.Module):
+class LSTMMDNDancer(Dancer):
     """LSTM layer 1 (poses + music) -> anchor generator; + anchor -> LSTM layers 2..n -> MDN."""
 
     arch = "lstm_mdn"
 
     def __init__(self, config: LSTMMDNConfig, pose_mean, pose_std, mel_mean, mel_std,
                  link_lengths, ancestry) -> None:
-        super().__init__()
+        super().__init__(pose_mean, pose_std, mel_mean, mel_std, link_lengths, ancestry)
         if config.layers < 2:
             raise ValueError("the LSTM-MDN needs at least 2 layers (the anchor enters after the first)")
         self.config = config
         h = config.hidden
-        for name, value in (("pose_mean", pose_mean), ("pose_std", pose_std), ("mel_mean", mel_mean),
-                            ("mel_std", mel_std), ("link_lengths", link_lengths),
-                            ("ancestry", ancestry)):
-            self.register_buffer(name, torch.as_tensor(value, dtype=torch.float32).clone())
         self.pose_in = nn.Linear(FEATURES, h)
         self.audio_in = nn.Linear(config.n_mels + config.beat_features + config.n_styles, h)
         self.context = nn.LSTM(h, h, 1, batch_first=True)
@@ -76,19 +73,6 @@ class LSTMMDNDancer(nn.Module):
                                      for _ in range(config.layers - 1))
         self.dropout = nn.Dropout(config.dropout)
         self.mdn = nn.Linear(h, config.mixtures * (FEATURES + 2))
-
-    # -- shared with the CDHC dancer -----------------------------------------------------------
-    def normalise(self, features):
-        return (features - self.pose_mean) / self.pose_std
-
-    def denormalise(self, z):
-        raw = z * self.pose_std + self.pose_mean
-        units = raw[..., :3 * N_LINKS].reshape(raw.shape[:-1] + (N_LINKS, 3))
-        units = units / (units.pow(2).sum(-1, keepdim=True) + 1e-12).sqrt()
-        return torch.cat([units.flatten(-2), raw[..., 3 * N_LINKS:]], -1)
-
-    def body(self, features):
-        return body_positions(features, self.link_lengths, self.ancestry)
 
     # -- mixture -------------------------------------------------------------------------------
     def split(self, mixture: torch.Tensor):
