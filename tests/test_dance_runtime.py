@@ -242,3 +242,15 @@ def test_stall_guard_restarts_a_stalled_recurrent_state(tmp_path):
     for k in range(50):
         unguarded.step(np.zeros(80, np.float32), BeatPhase(False, 0.5, 0.48), "tango")
     assert unguarded.kicks == 0
+
+
+def test_bad_sampling_or_guard_settings_are_one_line_errors(tmp_path):
+    source = REPO / "models" / "lstm_mdn.onnx"
+    target = tmp_path / "m.onnx"
+    shutil.copy(source, target)
+    good = json.loads(source.with_suffix(".json").read_text())
+    for key, bad in (("sampling", {"noise_correlation": "lots"}), ("stall_guard", {"frames": 10})):
+        meta = dict(good, **{key: bad})
+        target.with_suffix(".json").write_text(json.dumps(meta))
+        with pytest.raises(DanceModelError, match=key):
+            DanceRuntime(target)

@@ -153,23 +153,32 @@ class DanceRuntime:
         self._n_outputs = len(self.meta["outputs"])
         self._samples = "gumbel" in names
         if self._samples:
-            self._mixtures = int(self.meta["config"]["mixtures"])
-            sampling = self.meta.get("sampling") or {}
-            temperature = sampling.get("temperature", 1.0) if temperature is None else temperature
+            try:
+                self._mixtures = int(self.meta["config"]["mixtures"])
+                sampling = self.meta.get("sampling") or {}
+                default = float(sampling.get("temperature", 1.0))
+                self._correlation = float(sampling.get("noise_correlation", 0.0)) if smooth else 0.0
+                self._hold = float(sampling.get("component_hold", 0.0)) if smooth else 0.0
+                self._innovation = math.sqrt(1.0 - self._correlation ** 2)
+            except (KeyError, TypeError, ValueError, AttributeError):
+                raise DanceModelError(f"{self.model_path.with_suffix('.json').name}: bad sampling "
+                                      f"settings") from None
+            temperature = default if temperature is None else temperature
             if not 0.0 <= float(temperature) <= 2.0:
                 raise ValueError("sampling temperature must be within 0..2")
             self.temperature = float(temperature)
             self._temperature = np.array([[self.temperature]], np.float32)
-            self._correlation = float(sampling.get("noise_correlation", 0.0)) if smooth else 0.0
-            self._hold = float(sampling.get("component_hold", 0.0)) if smooth else 0.0
-            self._innovation = math.sqrt(1.0 - self._correlation ** 2)
         elif temperature is not None:
             raise ValueError(f"{self.model_path.name} does not sample: a temperature applies to "
                              f"sampling models (the LSTM-MDN) only")
         else:
             self.temperature = None
         guard = self.meta.get("stall_guard") if stall_guard else None
-        self._guard = (int(guard["frames"]), float(guard["min_speed"])) if guard else None
+        try:
+            self._guard = (max(1, int(guard["frames"])), float(guard["min_speed"])) if guard else None
+        except (KeyError, TypeError, ValueError):
+            raise DanceModelError(f"{self.model_path.with_suffix('.json').name}: bad stall_guard "
+                                  f"settings") from None
         self.kicks = 0
         self._fps = fps
         self.anchor_mode = anchor_mode
