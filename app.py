@@ -77,6 +77,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--temperature", type=float, default=None, metavar="T",
                    help="sampling temperature of a sampling model (the LSTM-MDN), 0..2: 0 = always "
                         "its most likely pose, 1 = as trained (default: the model's own)")
+    p.add_argument("--smoothing", type=float, default=None, metavar="HZ",
+                   help="output smoothing cutoff in Hz (a causal low-pass on the poses, about "
+                        "1/(2 pi HZ) s of lag); 0 = off (default: the model's own)")
     p.add_argument("--config", type=Path, default=None, metavar="FILE.toml", help="read flags from a TOML file")
     p.add_argument("--version", action="version", version=f"choreo {version()}")
     return p
@@ -174,9 +177,14 @@ def build_show(args: argparse.Namespace) -> Show:
 
     if args.fps not in (25, 30, 60) and not 1 <= args.fps <= 240:
         raise UsageError(f"--fps {args.fps} is out of range")
+    if args.smoothing is not None and not 0 <= args.smoothing < args.fps / 2:
+        raise UsageError(f"--smoothing {args.smoothing:g} must be 0 (off) or a cutoff below "
+                         f"{args.fps / 2:g} Hz (half the frame rate)")
+    smoothing = True if args.smoothing is None else bool(args.smoothing) and {"min_cutoff_hz": args.smoothing}
     source, label, audio_path = open_source(args)
     runtime = DanceRuntime(args.model, fps=args.fps, mel_config=MelConfig(source.sample_rate, args.fps),
-                           joint_names=list(JOINT_NAMES), seed=args.seed, temperature=args.temperature)
+                           joint_names=list(JOINT_NAMES), seed=args.seed, temperature=args.temperature,
+                           output_smoothing=smoothing)
     stage = StageSink(args.fps, RenderStyle().pulse_decay_s, keep_history=args.record is not None)
     sinks: list = [stage]
     targets = [t for t in (args.osc or [DEFAULT_OSC]) if t.lower() != "none"]
@@ -203,6 +211,7 @@ def report(show: Show, args: argparse.Namespace, wall_s: float) -> dict:
     out = {
         "version": version(), "input": show.input_label, "model": str(args.model),
         "temperature": show.engine.runtime.temperature,
+        "output_smoothing": show.engine.runtime.output_smoothing,
         "style": show.engine.state.blend, "fps": args.fps, "frames": stats.frames,
         "danced_seconds": round(seconds, 2), "beats": stats.beats,
         "tempo_bpm": round(stats.last_bpm, 1), "idle_frames": stats.idle_frames,

@@ -9,7 +9,8 @@ step-cost benchmark per model. Writes JSON + markdown and stores the headline me
 evaluated model's JSON (at its default temperature).
 
 SPEC: `models/x.onnx`, `models/x.onnx@0.5` (a sampling model at temperature 0.5; `@0.5,iid` draws
-its noise independently every frame, the sampling ablation; `,noguard` turns the stall guard off),
+its noise independently every frame, the sampling ablation; `,noguard` turns the stall guard off,
+`,raw` the output smoothing),
 or a per-style set
 `models/x_per_style.json` (one model per style, Follow the Music's per-style weights), also with
 `@T`. Repeat `--model` to compare in one run.
@@ -120,6 +121,7 @@ class Candidate:
     temperature: float | None = None
     smooth: bool = True
     guard: bool = True
+    output_smoothing: bool = True
     _runtimes: dict = field(default_factory=dict)
 
     @classmethod
@@ -130,11 +132,11 @@ class Candidate:
             temperature = float(temp) if temp else None
         except ValueError:
             raise DanceModelError(f"bad temperature in model spec {spec!r} (use PATH@0.7)") from None
-        unknown = set(flags) - {"iid", "noguard"}
+        unknown = set(flags) - {"iid", "noguard", "raw"}
         if unknown:
             raise DanceModelError(f"bad option {sorted(unknown)[0]!r} in model spec {spec!r} "
-                                  f"(known: iid, noguard)")
-        smooth, guard = "iid" not in flags, "noguard" not in flags
+                                  f"(known: iid, noguard, raw)")
+        smooth, guard, output = "iid" not in flags, "noguard" not in flags, "raw" not in flags
         path = Path(path_text)
         if path.suffix == ".json":
             try:
@@ -144,15 +146,16 @@ class Candidate:
             if data.get("format") != STYLE_SET_FORMAT:
                 raise DanceModelError(f"{path} is not a {STYLE_SET_FORMAT} file")
             return cls(spec, {k: path.parent / v for k, v in data["models"].items()}, temperature,
-                       smooth, guard)
-        return cls(spec, {"*": path}, temperature, smooth, guard)
+                       smooth, guard, output)
+        return cls(spec, {"*": path}, temperature, smooth, guard, output)
 
     @property
     def label(self) -> str:
         first = self.runtime("bank", None)
         name = Path(self.spec.partition("@")[0]).stem
         return name + (f" T={first.temperature:g}" if first.temperature is not None else "") + \
-            ("" if self.smooth else " iid noise") + ("" if self.guard else " no stall guard")
+            ("" if self.smooth else " iid noise") + ("" if self.guard else " no stall guard") + \
+            ("" if self.output_smoothing else " unsmoothed")
 
     @property
     def default_path(self) -> Path:
@@ -163,7 +166,8 @@ class Candidate:
         key = (mode, path)
         if key not in self._runtimes:
             self._runtimes[key] = DanceRuntime(path, anchor_mode=mode, temperature=self.temperature,
-                                               smooth=self.smooth, stall_guard=self.guard)
+                                               smooth=self.smooth, stall_guard=self.guard,
+                                               output_smoothing=self.output_smoothing)
         return self._runtimes[key]
 
 
@@ -397,7 +401,8 @@ def main(argv=None) -> int:
     md_path.write_text("\n\n".join(markdown) + "\n")
     if not args.no_store:
         for candidate in candidates:
-            if candidate.temperature is not None or not (candidate.smooth and candidate.guard) \
+            if candidate.temperature is not None or \
+                    not (candidate.smooth and candidate.guard and candidate.output_smoothing) \
                     or "*" not in candidate.models:
                 continue  # store only what the model does at its own default settings
             meta_path = candidate.default_path.with_suffix(".json")

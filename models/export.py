@@ -34,6 +34,9 @@ SAMPLING = {"temperature": 0.5, "noise_correlation": 0.99, "component_hold": 0.9
 # The LSTM-MDN can settle into a still attractor after minutes (realtime.dance.runtime): when its
 # bone directions move < 0.3 rad/s (healthy dancing: ~1.2) over ~2 s, the runtime zeroes its state.
 STALL_GUARD = {"frames": 50, "min_speed": 0.3}
+# Output smoothing of a sampling model's dance (realtime.dance.smoothing; chosen on valid): a 4 Hz
+# low-pass on the pose features, about one frame of lag. Measured: FID_k 273 -> 48, PFC 1.30 -> 0.93.
+OUTPUT_SMOOTHING = {"min_cutoff_hz": 4.0}
 
 
 class StepGraph(nn.Module):
@@ -140,6 +143,7 @@ def metadata(model, meta: dict, onnx_path: Path, checkpoint: Path) -> dict:
             "outputs": list(model.step_outputs),
             "sampling": SAMPLING if model.arch == "lstm_mdn" else None,
             "stall_guard": STALL_GUARD if model.arch == "lstm_mdn" else None,
+            "output_smoothing": OUTPUT_SMOOTHING if model.arch == "lstm_mdn" else None,
             "trained_styles": meta.get("trained_styles", meta["styles"]),
             "state_shapes": [list(s) for s in model.state_shapes()],
             "receptive_field_frames": model.receptive_field(), "parameters": meta["parameters"],

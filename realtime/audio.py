@@ -131,20 +131,23 @@ class FileSource:
     def duration(self) -> float:
         return self.frames / self.sample_rate
 
-    def read(self, timeout: float | None = None) -> AudioBlock | None:
-        """The next block; None if paced and not yet due within `timeout`, or once the file is
-        exhausted (then `finished` is True)."""
+    def read(self, timeout: float | None = None, at_least: int = 1) -> AudioBlock | None:
+        """The next block (`block_size` samples, or `at_least` if more); None if paced and not yet
+        due within `timeout`, or once the file is exhausted (then `finished` is True)."""
         if self.finished:
             return None
-        if self.realtime and not self._wait_for_block_time(timeout):
+        size = max(self.block_size, at_least)
+        if self.realtime and not self._wait_for_block_time(timeout, size):
             return None
         at = self._position - self._chunk_start
-        if at >= self._chunk.size:
-            self._chunk, self._chunk_start, at = self._read_mono(self._chunk_frames), self._position, 0
+        if at + size > self._chunk.size:  # top the decoded chunk up to hold the whole block
+            more = self._read_mono(max(self._chunk_frames, size))
+            self._chunk, self._chunk_start = np.concatenate((self._chunk[at:], more)), self._position
+            at = 0
             if self._chunk.size == 0:
                 self.close()
                 return None
-        mono = self._chunk[at:at + self.block_size]
+        mono = self._chunk[at:at + size]
         self.health.inspect(mono)
         block = AudioBlock(mono, self._position, self.sample_rate)
         self._position += mono.size
@@ -159,13 +162,13 @@ class FileSource:
             raise AudioInputError(f"cannot decode {self.path} at sample {self._position}: {err}") from None
         return np.ascontiguousarray(data[:, 0]) if self.channels == 1 else data.mean(axis=1, dtype=np.float32)
 
-    def _wait_for_block_time(self, timeout: float | None) -> bool:
+    def _wait_for_block_time(self, timeout: float | None, size: int) -> bool:
         """Sleep until the next block is due (or `timeout` ends first); True once it is due."""
         now = time.monotonic()
         if self._started_at is None:
             self._started_at = now
         # A block is released once the music has "played" up to its end.
-        due = self._started_at + (self._position + self.block_size) / self.sample_rate
+        due = self._started_at + (self._position + size) / self.sample_rate
         delay = due - now
         if timeout is not None and delay > timeout:
             time.sleep(max(timeout, 0.0))
@@ -307,17 +310,25 @@ class LiveSource:
         return reason
 
     # -- the analysis-thread side --------------------------------------------------------------
-    def read(self, timeout: float | None = 0.1) -> AudioBlock | None:
-        """Samples captured since the last call, or None if nothing arrived within `timeout`."""
-        deadline = time.monotonic() + (timeout or 0.0)
+    POLL_SECONDS = 0.0005
+
+    def read(self, timeout: float | None = 0.1, at_least: int = 1) -> AudioBlock | None:
+        """Samples captured since the last call, once there are `at_least` of them; what there is
+        when `timeout` ends first; None if nothing arrived by then."""
+        now = time.monotonic()
+        deadline = now + (timeout or 0.0)
         while True:
             ring = self._ring
-            if self.connected and ring is not None and ring.written > ring.read_pos:
+            waiting = ring.written - ring.read_pos if self.connected and ring is not None else 0
+            if waiting >= at_least or (waiting and now >= deadline):
                 return self._take(ring)
             self._watch()
-            if time.monotonic() >= deadline:
+            if now >= deadline:
                 return None
-            time.sleep(0.001)
+            # sleep until about when the missing samples are due, then poll finely
+            missing = (at_least - waiting) / max(self.sample_rate, 1)
+            time.sleep(min(max(missing - 0.002, self.POLL_SECONDS), max(deadline - now, 0.0)))
+            now = time.monotonic()
 
     def _take(self, ring: SampleRing) -> AudioBlock:
         start, mono, lost = ring.pop(ring.capacity)

@@ -110,7 +110,7 @@ class Engine:
         period = 1.0 / self.fps
         idle_since: float | None = None
         while not self._stop.is_set():
-            block = self.source.read(timeout=period)
+            block = self.source.read(timeout=period, at_least=self.mel.samples_to_next_frame)
             if block is not None:
                 idle_since = None
                 self.process_block(block)

@@ -107,6 +107,12 @@ class StreamingMel:
     def frames_emitted(self) -> int:
         return self._next_frame
 
+    @property
+    def samples_to_next_frame(self) -> int:
+        """Samples still missing before the next frame completes: a source can hold audio back
+        until then, so the engine wakes once per video frame instead of once per device block."""
+        return self.config.boundary(self._next_frame) - self._received
+
     def process(self, samples: np.ndarray) -> np.ndarray:
         """Consume a block of samples; return the frames it completes, float32 [n, n_mels]."""
         cfg = self.config

@@ -64,6 +64,8 @@ def test_version_and_help() -> None:
     (["--fps", "0"], "fps"),
     (["--osc-schema", "xml"], "invalid choice"),
     (["--temperature", "5"], "temperature"),
+    (["--smoothing", "-1"], "--smoothing"),
+    (["--smoothing", "20"], "half the frame rate"),
 ])
 def test_bad_arguments_are_one_clear_line(args: list[str], message: str, groove_file: Path, model: Path) -> None:
     base = ["--input", str(groove_file), "--fast", "--headless", "--model", str(model), "--control-port", "0"]
@@ -94,7 +96,8 @@ def test_file_replay_writes_outputs_and_streams_osc(tmp_path: Path, groove_file:
     listener = RecordingPeer()
     config = tmp_path / "show.toml"  # every flag settable in the config file
     config.write_text(f'input = "{groove_file}"\nfast = true\nheadless = true\nstyle = "waltz"\n'
-                      f'osc = ["127.0.0.1:{listener.port}"]\ncontrol-port = 0\nmodel = "{model}"\n')
+                      f'osc = ["127.0.0.1:{listener.port}"]\ncontrol-port = 0\nmodel = "{model}"\n'
+                      f'smoothing = 3.0\n')
     done = run_app("--config", str(config), "--out", str(tmp_path / "out"))
     listener.close()
     messages = listener.messages()
@@ -107,6 +110,7 @@ def test_file_replay_writes_outputs_and_streams_osc(tmp_path: Path, groove_file:
     assert report["frames"] == 300 and report["beats"] == beats.size
     assert abs(report["tempo_bpm"] - 124.0) < 2.5
     assert report["style"]["waltz"] == 1.0
+    assert report["output_smoothing"] == {"min_cutoff_hz": 3.0}
     frames = [m for m in messages if m.address == "/choreo/frame"]
     assert len(frames) == 300
     pose_messages = [m for m in messages if m.address == "/choreo/pose"]

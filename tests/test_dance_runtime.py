@@ -249,8 +249,29 @@ def test_bad_sampling_or_guard_settings_are_one_line_errors(tmp_path):
     target = tmp_path / "m.onnx"
     shutil.copy(source, target)
     good = json.loads(source.with_suffix(".json").read_text())
-    for key, bad in (("sampling", {"noise_correlation": "lots"}), ("stall_guard", {"frames": 10})):
+    for key, bad in (("sampling", {"noise_correlation": "lots"}), ("stall_guard", {"frames": 10}),
+                     ("output_smoothing", {"min_cutoff_hz": -4.0}), ("output_smoothing", {"hz": 4})):
         meta = dict(good, **{key: bad})
         target.with_suffix(".json").write_text(json.dumps(meta))
         with pytest.raises(DanceModelError, match=key):
             DanceRuntime(target)
+
+
+def test_output_smoothing_cuts_jitter_keeps_bones_and_feeds_back_the_raw_pose():
+    """The shipped LSTM-MDN's metadata smoothing: same dance, far smaller joint accelerations,
+    exact bone lengths, and the model's own (unsmoothed) features, so its dynamics are unchanged."""
+    meta = json.loads(DEFAULT_MODEL.with_suffix(".json").read_text())
+    assert meta["output_smoothing"]["min_cutoff_hz"] > 0
+    runs = {}
+    for smoothing in (True, False):
+        runtime = DanceRuntime(DEFAULT_MODEL, output_smoothing=smoothing)
+        poses = dance(runtime, 300, "rumba")
+        runs[smoothing] = (poses, runtime.features.copy())
+    (smooth, smooth_features), (raw, raw_features) = runs[True], runs[False]
+    np.testing.assert_array_equal(smooth_features, raw_features)  # the model danced the same
+    acceleration = lambda p: float(np.linalg.norm(np.diff(p, 2, axis=0), axis=-1).mean())
+    assert acceleration(smooth) < 0.6 * acceleration(raw)
+    assert 0.005 < float(np.abs(smooth - raw).mean()) < 0.1  # near the raw dance (metres), not it
+    skeleton = DanceRuntime(DEFAULT_MODEL).skeleton
+    lengths = np.linalg.norm(link_vectors(smooth, skeleton), axis=-1)
+    np.testing.assert_allclose(lengths, np.broadcast_to(skeleton.lengths, lengths.shape), atol=1e-5)

@@ -24,6 +24,9 @@ the model's own bone directions (before the energy control) change by less than 
 on average over about `frames` frames, the recurrent state is zeroed, which restarts the dance from
 the current pose (one visible step), at most once per 2 x `frames`. `kicks` counts them;
 `stall_guard=False` turns it off.
+
+The metadata's "output_smoothing" (realtime/dance/smoothing.py) low-passes the poses on their way
+out (not the poses fed back to the model); `output_smoothing=False` turns it off, a dict overrides it.
 """
 
 from __future__ import annotations
@@ -37,6 +40,7 @@ from pathlib import Path
 import numpy as np
 import onnxruntime as ort
 
+from realtime.dance.smoothing import OneEuroSmoother
 from realtime.mel import MelConfig
 from realtime.pose import FEATURES, HEIGHT, TURN, UNIT_SLICE, VELOCITY, RootIntegrator, Skeleton
 
@@ -124,7 +128,8 @@ class DanceRuntime:
     def __init__(self, model_path: str | Path = DEFAULT_MODEL, fps: int = 25,
                  mel_config: MelConfig | None = None, joint_names: list[str] | None = None,
                  anchor_mode: str = "bank", seed: int = 0, temperature: float | None = None,
-                 smooth: bool = True, stall_guard: bool = True) -> None:
+                 smooth: bool = True, stall_guard: bool = True,
+                 output_smoothing: bool | dict = True) -> None:
         if anchor_mode not in ANCHOR_MODES:
             raise ValueError(f"anchor mode must be one of {', '.join(ANCHOR_MODES)}")
         self.model_path = Path(model_path)
@@ -181,6 +186,15 @@ class DanceRuntime:
                                   f"settings") from None
         self.kicks = 0
         self._fps = fps
+        settings = self.meta.get("output_smoothing") if output_smoothing is True else \
+            (output_smoothing or None)
+        try:
+            self._smoother = OneEuroSmoother(fps, **settings) if settings else \
+                OneEuroSmoother(fps, None)
+        except (TypeError, ValueError) as error:
+            raise DanceModelError(f"{self.model_path.with_suffix('.json').name}: bad output_smoothing "
+                                  f"settings ({error})") from None
+        self.output_smoothing = settings or None
         self.anchor_mode = anchor_mode
         self._bank = {name: np.asarray(poses, np.float32)
                       for name, poses in self.meta.get("anchor_bank", {}).items() if poses}
@@ -212,6 +226,7 @@ class DanceRuntime:
         self._style: np.ndarray | None = None
         self._settled: np.ndarray | None = None
         self._integrator = RootIntegrator(self.skeleton)
+        self._smoother.reset()
         self.frame = 0
         self.features = np.zeros(FEATURES, np.float32)
         self._centre: np.ndarray | None = None
@@ -339,4 +354,5 @@ class DanceRuntime:
         if self._guard is not None:
             self._watch_stall(self.features)
         self.frame += 1
-        return self._integrator.process(self._energised(pose[0], min(max(float(energy), 0.0), 2.0)))
+        shown = self._energised(pose[0], min(max(float(energy), 0.0), 2.0))
+        return self._integrator.process(self._smoother.process(shown))
