@@ -16,7 +16,7 @@ import time
 import numpy as np
 
 from realtime.audio import FileSource, LiveSource
-from realtime.dance import DEFAULT_MODEL, DanceRuntime
+from realtime.dance import DEFAULT_MODEL, BeatPhase, DanceRuntime, parse_style
 from realtime.engine import Engine, ShowFrame
 from realtime.groove import demo_groove, demo_groove_wav
 from realtime.jackd import JackPlayer, JackServer, capture_ports
@@ -62,6 +62,48 @@ def replay(seconds: float = 180.0) -> dict:
             **_percentiles(engine.stats.frame_costs_us, "replay_frame_cost", "us")}
 
 
+def pacing_floor(seconds: float) -> dict:
+    """What this machine does to work paced at the frame rate, with nothing of the show running:
+    one model step with fixed inputs, back to back (warm caches) and once per frame period on a
+    sleeping thread (as the engine runs it), plus how late the thread wakes. On a shared VM the
+    paced figure is several times the warm one (other tenants evict the caches between frames)
+    and the wake-up lateness bounds every live p99 below."""
+    runtime = DanceRuntime(MODEL[0], fps=FPS, mel_config=MelConfig(48000, FPS))
+    mel = np.full(runtime.session.get_inputs()[1].shape[-1], -5.0, np.float32)
+    beat = BeatPhase(False, 0.5, 0.5)
+    style = parse_style("waltz", runtime.styles)
+    style.flags.writeable = False  # as the engine passes it: one read-only array
+    step = lambda: runtime.step(mel, beat, style)
+    result: dict = {}
+
+    def measure() -> None:
+        for _ in range(50):
+            step()
+        warm = []
+        for _ in range(500):
+            began = time.perf_counter()
+            step()
+            warm.append((time.perf_counter() - began) * 1e6)
+        paced, late = [], []
+        due = time.monotonic()
+        for _ in range(int(seconds * FPS)):
+            due += 1.0 / FPS
+            time.sleep(max(0.0, due - time.monotonic()))
+            late.append((time.monotonic() - due) * 1000)
+            began = time.perf_counter()
+            step()
+            paced.append((time.perf_counter() - began) * 1e6)
+        result.update({**_percentiles(warm, "floor_step_warm", "us"),
+                       **_percentiles(paced, "floor_step_paced", "us"),
+                       **_percentiles(late, "floor_wake_late", "ms"),
+                       "floor_wake_late_ms_max": round(max(late), 2)})
+
+    thread = threading.Thread(target=on_one_core, args=(measure,))
+    thread.start()
+    thread.join()
+    return result
+
+
 def frame_arrivals(peer: RecordingPeer) -> dict[int, float]:
     """When each frame's first bundle reached the peer (monotonic seconds), by frame index."""
     arrivals: dict[int, float] = {}
@@ -103,6 +145,19 @@ class ClickPlayer(JackPlayer):
             self.click_times.append(now + offset / self.sample_rate)
 
 
+def click_latencies(click_times: list[float], loud_arrivals: list[float], interval: float) -> list[float]:
+    """ms from each click to the first click-frame bundle that arrived after it (within half the
+    click interval): matching by time, so a click whose frame went unheard or unsent costs that
+    click only, not a shift of every later pair."""
+    arrivals = np.sort(np.asarray(loud_arrivals, np.float64))
+    latencies = []
+    for click in click_times:
+        at = int(np.searchsorted(arrivals, click))
+        if at < arrivals.size and arrivals[at] - click < interval / 2:
+            latencies.append((arrivals[at] - click) * 1000)
+    return latencies
+
+
 def live(seconds: float, server: JackServer) -> dict:
     """Clicks through JACK -> capture -> engine -> OSC -> listener: latency, chain cost, RSS."""
     interval = 1.0
@@ -132,10 +187,8 @@ def live(seconds: float, server: JackServer) -> dict:
     threshold = float(np.median(list(log.levels.values()))) + 5.0  # ~22 dB above the silence
     loud = [i for i in indices if log.levels[i] > threshold and log.levels.get(i - 1, threshold) <= threshold]
     arrivals = frame_arrivals(listener)
-    latencies = []
-    for click_time, frame in zip(player.click_times, loud):
-        if frame in arrivals:
-            latencies.append((arrivals[frame] - click_time) * 1000)
+    latencies = click_latencies(player.click_times, [arrivals[i] for i in loud if i in arrivals],
+                                interval)
     stats = engine.stats
     return {"live_seconds": seconds, "clicks": len(player.click_times), "clicks_matched": len(latencies),
             **_percentiles(latencies, "audio_to_osc_latency", "ms"),
@@ -188,6 +241,7 @@ def run(quick: bool = False, soak_minutes: float = 0.0) -> dict:
     replay_thread = threading.Thread(target=on_one_core, args=(lambda: result.update(replay(60.0 if quick else 180.0)),))
     replay_thread.start()
     replay_thread.join()
+    result.update(pacing_floor(10.0 if quick else 30.0))
     with JackServer(name=f"choreo-bench-{threading.get_native_id()}") as server:
         server.activate()
         result.update(live(10.0 if quick else 60.0, server))

@@ -18,6 +18,7 @@ def test_quick_bench_prints_one_json_object_with_the_headline_figures(jack_serve
     for key in HEADLINE:
         assert isinstance(result[key], (int, float)), key
     assert result["show"]["clicks_matched"] >= 5  # the latency is measured, not assumed
+    assert result["show"]["floor_step_paced_us_median"] > 0 and result["show"]["floor_wake_late_ms_p99"] >= 0
     assert result["machine"]["versions"]["onnxruntime"]
 
 
@@ -27,3 +28,12 @@ def test_unknown_suite_is_one_clear_line() -> None:
     assert done.returncode == 2 and "unknown suite" in done.stderr
     with pytest.raises(json.JSONDecodeError):
         json.loads(done.stdout or "x")
+
+
+def test_click_latency_matching_is_by_time_so_a_lost_frame_costs_one_click() -> None:
+    from realtime.show_bench import click_latencies
+
+    clicks = [10.0, 11.0, 12.0, 13.0]
+    arrivals = [10.020, 12.030, 13.025]  # the frame of the click at 11 s never arrived
+    assert click_latencies(clicks, arrivals, 1.0) == pytest.approx([20.0, 30.0, 25.0])
+    assert click_latencies(clicks, [10.9], 1.0) == []  # an arrival before the click is not its frame
