@@ -171,12 +171,13 @@ class Candidate:
         return self._runtimes[key]
 
 
-def generate_rows(candidate: Candidate, items, seed: int) -> dict[str, list[dict]]:
+def generate_rows(candidate: Candidate, items, seeds: list[int]) -> dict[str, list[dict]]:
     """items: dicts with audio, beats, style, frames. Rows: the model with each anchor mode, and
-    with bank anchors fed the next item's song (scored against this item's beats)."""
+    with bank anchors fed the next item's song (scored against this item's beats). Every item is
+    danced once per seed and a row pools them: FID over a few clips moves a lot between seeds."""
     rows: dict[str, list[dict]] = {}
     label = candidate.label
-    for i, item in enumerate(items):
+    for seed, (i, item) in ((seed, pair) for seed in seeds for pair in enumerate(items)):
         other = items[(i + 1) % len(items)]
         runtime = lambda mode: candidate.runtime(mode, item["style"])
         plan = [(f"{label} (bank anchors)", runtime("bank"), item["audio"]),
@@ -300,10 +301,14 @@ def main(argv=None) -> int:
     p.add_argument("--audio-dir", default=None, help="extra folder of audio (beats from *.beats)")
     p.add_argument("--long-minutes", type=float, default=10.0)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seeds", type=int, default=1,
+                   help="dance every song with this many seeds (seed, seed+1, ...) and pool the clips")
     p.add_argument("--out", default=None, help="JSON path (default: next to the first model, "
                    "*_eval.json, or models/comparison_eval.json for several)")
     p.add_argument("--no-store", action="store_true", help="do not write metrics into the model JSON")
     args = p.parse_args(argv)
+    if args.seeds < 1:
+        p.error("--seeds must be at least 1")
     specs = args.model or [str(DEFAULT_MODEL)]
     try:
         root = resolve_data_dir(args.data)
@@ -319,6 +324,7 @@ def main(argv=None) -> int:
         return 2
     skeleton = candidates[0].runtime("bank", None).skeleton
     rng = np.random.default_rng(args.seed)
+    seeds = list(range(args.seed, args.seed + args.seeds))
     began = time.time()
     results: dict = {"models": specs, "command": "python -m models.evaluate " + " ".join(
         sys.argv[1:] if argv is None else argv), "fps": FPS, "clip_seconds": 20.0, "sets": {}}
@@ -338,7 +344,7 @@ def main(argv=None) -> int:
             "nearest-neighbour retrieval by music": [
                 {"positions": retrieval_dance(d.mel, d.style, train), "beats": d.beats} for d in valid]}
     for candidate in candidates:
-        rows.update(generate_rows(candidate, items, args.seed))
+        rows.update(generate_rows(candidate, items, seeds))
     table = {name: summarise(dances, ref_k, ref_g, skeleton) for name, dances in rows.items()}
     results["sets"]["valid"] = {"reference": "valid ground-truth clips", "rows": table}
     markdown = [markdown_table(table, f"Valid split ({len(valid)} dances, {len(ref_clips)} clips of "
@@ -366,7 +372,7 @@ def main(argv=None) -> int:
                            {"positions": mean_pose_dance(train, skeleton, it["frames"], rng),
                             "beats": it["beats"]} for it in items]}
         for candidate in candidates:
-            folder_rows.update(generate_rows(candidate, items, args.seed))
+            folder_rows.update(generate_rows(candidate, items, seeds))
         folder_table = {n: summarise(d, tr_k, tr_g, skeleton) for n, d in folder_rows.items()}
         results["sets"][str(folder)] = {"reference": "train ground-truth clips",
                                         "styles": "cycled over files", "rows": folder_table}
