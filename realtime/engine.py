@@ -2,7 +2,9 @@
 
 source -> StreamingMel + BeatTracker -> BeatClock -> DanceRuntime -> sinks (OSC feed, recorder,
 renderer timeline). Live capture and file replay (paced or as fast as possible) run this same
-object; only the source differs. When the capture device vanishes the engine keeps dancing an idle
+object; only the source differs. The engine asks its source for the samples up to the next frame
+boundary, so it wakes once per video frame and does the frame in one burst (per device block, each
+wake-up paid the cold-cache cost of a shared machine again). When the capture device vanishes the engine keeps dancing an idle
 groove on wall time (silent features, the last tempo free-running) until the device returns.
 """
 
