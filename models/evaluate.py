@@ -186,11 +186,15 @@ def generate_rows(candidate: Candidate, items, seeds: list[int]) -> dict[str, li
                 (f"{label} fed another song", runtime("bank"), other["audio"])]
         for name, runtime_, audio in plan:
             poses, _ = dance_to_audio(audio, runtime_, item["style"], seed, max_frames=item["frames"])
-            if len(poses) < item["frames"]:  # a shorter other song: keep dancing to it looped
-                more, _ = dance_to_audio(audio, runtime_, item["style"], seed + 1,
+            repeat = 1
+            while 0 < len(poses) < item["frames"]:  # a shorter other song: dance it again, looped
+                more, _ = dance_to_audio(audio, runtime_, item["style"], seed + repeat,
                                          max_frames=item["frames"] - len(poses))
+                if not len(more):
+                    break
                 more[..., [0, 2]] += poses[-1:, :1, [0, 2]] - more[:1, :1, [0, 2]]
                 poses = np.concatenate([poses, more])
+                repeat += 1
             rows.setdefault(name, []).append({"positions": poses, "beats": item["beats"]})
     return rows
 
