@@ -177,25 +177,27 @@ def generate_rows(candidate: Candidate, items, seeds: list[int]) -> dict[str, li
     danced once per seed and a row pools them: FID over a few clips moves a lot between seeds."""
     rows: dict[str, list[dict]] = {}
     label = candidate.label
-    for seed, (i, item) in ((seed, pair) for seed in seeds for pair in enumerate(items)):
-        other = items[(i + 1) % len(items)]
-        runtime = lambda mode: candidate.runtime(mode, item["style"])
-        plan = [(f"{label} (bank anchors)", runtime("bank"), item["audio"]),
-                (f"{label} (generated anchors)", runtime("generated"), item["audio"]),
-                (f"{label}, no anchors", runtime("off"), item["audio"]),
-                (f"{label} fed another song", runtime("bank"), other["audio"])]
-        for name, runtime_, audio in plan:
-            poses, _ = dance_to_audio(audio, runtime_, item["style"], seed, max_frames=item["frames"])
-            repeat = 1
-            while 0 < len(poses) < item["frames"]:  # a shorter other song: dance it again, looped
-                more, _ = dance_to_audio(audio, runtime_, item["style"], seed + repeat,
-                                         max_frames=item["frames"] - len(poses))
-                if not len(more):
-                    break
-                more[..., [0, 2]] += poses[-1:, :1, [0, 2]] - more[:1, :1, [0, 2]]
-                poses = np.concatenate([poses, more])
-                repeat += 1
-            rows.setdefault(name, []).append({"positions": poses, "beats": item["beats"]})
+    for seed in seeds:
+        for i, item in enumerate(items):
+            other = items[(i + 1) % len(items)]
+            runtime = lambda mode: candidate.runtime(mode, item["style"])
+            plan = [(f"{label} (bank anchors)", runtime("bank"), item["audio"]),
+                    (f"{label} (generated anchors)", runtime("generated"), item["audio"]),
+                    (f"{label}, no anchors", runtime("off"), item["audio"]),
+                    (f"{label} fed another song", runtime("bank"), other["audio"])]
+            for name, runtime_, audio in plan:
+                poses, _ = dance_to_audio(audio, runtime_, item["style"], seed,
+                                          max_frames=item["frames"])
+                repeat = 1
+                while 0 < len(poses) < item["frames"]:  # a shorter other song: dance it again, looped
+                    more, _ = dance_to_audio(audio, runtime_, item["style"], seed + repeat,
+                                             max_frames=item["frames"] - len(poses))
+                    if not len(more):
+                        break
+                    more[..., [0, 2]] += poses[-1:, :1, [0, 2]] - more[:1, :1, [0, 2]]
+                    poses = np.concatenate([poses, more])
+                    repeat += 1
+                rows.setdefault(name, []).append({"positions": poses, "beats": item["beats"]})
     return rows
 
 

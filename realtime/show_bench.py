@@ -68,8 +68,9 @@ def pacing_floor(seconds: float) -> dict:
     sleeping thread (as the engine runs it), plus how late the thread wakes. On a shared VM the
     paced figure is several times the warm one (other tenants evict the caches between frames)
     and the wake-up lateness bounds every live p99 below."""
-    runtime = DanceRuntime(MODEL[0], fps=FPS, mel_config=MelConfig(48000, FPS))
-    mel = np.full(runtime.session.get_inputs()[1].shape[-1], -5.0, np.float32)
+    config = MelConfig(48000, FPS)
+    runtime = DanceRuntime(MODEL[0], fps=FPS, mel_config=config)
+    mel = np.full(config.n_mels, -5.0, np.float32)
     beat = BeatPhase(False, 0.5, 0.5)
     style = parse_style("waltz", runtime.styles)
     style.flags.writeable = False  # as the engine passes it: one read-only array

@@ -26,6 +26,7 @@ class OneEuroSmoother:
         self.min_cutoff_hz = min_cutoff_hz
         self.beta = beta
         self._derivative_alpha = self._alpha(derivative_cutoff_hz)
+        self._fixed_alpha = self._alpha(min_cutoff_hz) if min_cutoff_hz is not None else 1.0
         self.reset()
 
     def _alpha(self, cutoff_hz: float | np.ndarray) -> float | np.ndarray:
@@ -43,11 +44,11 @@ class OneEuroSmoother:
             self._value = features.astype(np.float64)
             self._speed = np.zeros_like(self._value)
             return features
-        speed = (features - self._value) * self.fps
-        self._speed += self._derivative_alpha * (speed - self._speed)
-        if self.beta:
+        if self.beta:  # the speed estimate only matters to the speed term
+            speed = (features - self._value) * self.fps
+            self._speed += self._derivative_alpha * (speed - self._speed)
             alpha = self._alpha(self.min_cutoff_hz + self.beta * np.abs(self._speed))
         else:
-            alpha = self._alpha(self.min_cutoff_hz)
+            alpha = self._fixed_alpha
         self._value += alpha * (features - self._value)
         return self._value.astype(np.float32)
