@@ -80,6 +80,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--smoothing", type=float, default=None, metavar="HZ",
                    help="output smoothing cutoff in Hz (a causal low-pass on the poses, about "
                         "1/(2 pi HZ) s of lag); 0 = off (default: the model's own)")
+    p.add_argument("--accent", type=float, default=None, metavar="DEPTH",
+                   help="beat accent, 0..1: the dance slows to 1 - DEPTH of its speed on each beat "
+                        "and speeds up to 1 + DEPTH between beats; 0 = off (default: the model's own)")
     p.add_argument("--config", type=Path, default=None, metavar="FILE.toml", help="read flags from a TOML file")
     p.add_argument("--version", action="version", version=f"choreo {version()}")
     return p
@@ -181,10 +184,13 @@ def build_show(args: argparse.Namespace) -> Show:
         raise UsageError(f"--smoothing {args.smoothing:g} must be 0 (off) or a cutoff below "
                          f"{args.fps / 2:g} Hz (half the frame rate)")
     smoothing = True if args.smoothing is None else bool(args.smoothing) and {"min_cutoff_hz": args.smoothing}
+    if args.accent is not None and not 0 <= args.accent <= 1:
+        raise UsageError(f"--accent {args.accent:g} must be within 0 (off) and 1")
+    accent = True if args.accent is None else bool(args.accent) and {"depth": args.accent}
     source, label, audio_path = open_source(args)
     runtime = DanceRuntime(args.model, fps=args.fps, mel_config=MelConfig(source.sample_rate, args.fps),
                            joint_names=list(JOINT_NAMES), seed=args.seed, temperature=args.temperature,
-                           output_smoothing=smoothing)
+                           output_smoothing=smoothing, beat_accent=accent)
     stage = StageSink(args.fps, RenderStyle().pulse_decay_s, keep_history=args.record is not None)
     sinks: list = [stage]
     targets = [t for t in (args.osc or [DEFAULT_OSC]) if t.lower() != "none"]
@@ -212,6 +218,7 @@ def report(show: Show, args: argparse.Namespace, wall_s: float) -> dict:
         "version": version(), "input": show.input_label, "model": str(args.model),
         "temperature": show.engine.runtime.temperature,
         "output_smoothing": show.engine.runtime.output_smoothing,
+        "beat_accent": show.engine.runtime.beat_accent,
         "style": show.engine.state.blend, "fps": args.fps, "frames": stats.frames,
         "danced_seconds": round(seconds, 2), "beats": stats.beats,
         "tempo_bpm": round(stats.last_bpm, 1), "idle_frames": stats.idle_frames,

@@ -10,7 +10,7 @@ evaluated model's JSON (at its default temperature).
 
 SPEC: `models/x.onnx`, `models/x.onnx@0.5` (a sampling model at temperature 0.5; `@0.5,iid` draws
 its noise independently every frame, the sampling ablation; `,noguard` turns the stall guard off,
-`,raw` the output smoothing),
+`,raw` the output smoothing, `,noaccent` the beat accent),
 or a per-style set
 `models/x_per_style.json` (one model per style, Follow the Music's per-style weights), also with
 `@T`. Repeat `--model` to compare in one run.
@@ -122,6 +122,7 @@ class Candidate:
     smooth: bool = True
     guard: bool = True
     output_smoothing: bool = True
+    beat_accent: bool = True
     _runtimes: dict = field(default_factory=dict)
 
     @classmethod
@@ -132,11 +133,12 @@ class Candidate:
             temperature = float(temp) if temp else None
         except ValueError:
             raise DanceModelError(f"bad temperature in model spec {spec!r} (use PATH@0.7)") from None
-        unknown = set(flags) - {"iid", "noguard", "raw"}
+        unknown = set(flags) - {"iid", "noguard", "raw", "noaccent"}
         if unknown:
             raise DanceModelError(f"bad option {sorted(unknown)[0]!r} in model spec {spec!r} "
-                                  f"(known: iid, noguard, raw)")
+                                  f"(known: iid, noguard, raw, noaccent)")
         smooth, guard, output = "iid" not in flags, "noguard" not in flags, "raw" not in flags
+        accent = "noaccent" not in flags
         path = Path(path_text)
         if path.suffix == ".json":
             try:
@@ -146,8 +148,8 @@ class Candidate:
             if data.get("format") != STYLE_SET_FORMAT:
                 raise DanceModelError(f"{path} is not a {STYLE_SET_FORMAT} file")
             return cls(spec, {k: path.parent / v for k, v in data["models"].items()}, temperature,
-                       smooth, guard, output)
-        return cls(spec, {"*": path}, temperature, smooth, guard, output)
+                       smooth, guard, output, accent)
+        return cls(spec, {"*": path}, temperature, smooth, guard, output, accent)
 
     @property
     def label(self) -> str:
@@ -155,7 +157,7 @@ class Candidate:
         name = Path(self.spec.partition("@")[0]).stem
         return name + (f" T={first.temperature:g}" if first.temperature is not None else "") + \
             ("" if self.smooth else " iid noise") + ("" if self.guard else " no stall guard") + \
-            ("" if self.output_smoothing else " unsmoothed")
+            ("" if self.output_smoothing else " unsmoothed") + ("" if self.beat_accent else " no accent")
 
     @property
     def default_path(self) -> Path:
@@ -167,7 +169,8 @@ class Candidate:
         if key not in self._runtimes:
             self._runtimes[key] = DanceRuntime(path, anchor_mode=mode, temperature=self.temperature,
                                                smooth=self.smooth, stall_guard=self.guard,
-                                               output_smoothing=self.output_smoothing)
+                                               output_smoothing=self.output_smoothing,
+                                               beat_accent=self.beat_accent)
         return self._runtimes[key]
 
 
@@ -414,7 +417,8 @@ def main(argv=None) -> int:
     if not args.no_store:
         for candidate in candidates:
             if candidate.temperature is not None or \
-                    not (candidate.smooth and candidate.guard and candidate.output_smoothing) \
+                    not (candidate.smooth and candidate.guard and candidate.output_smoothing
+                         and candidate.beat_accent) \
                     or "*" not in candidate.models:
                 continue  # store only what the model does at its own default settings
             meta_path = candidate.default_path.with_suffix(".json")

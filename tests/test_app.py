@@ -66,6 +66,7 @@ def test_version_and_help() -> None:
     (["--temperature", "5"], "temperature"),
     (["--smoothing", "-1"], "--smoothing"),
     (["--smoothing", "20"], "half the frame rate"),
+    (["--accent", "1.5"], "--accent 1.5 must be within"),
 ])
 def test_bad_arguments_are_one_clear_line(args: list[str], message: str, groove_file: Path, model: Path) -> None:
     base = ["--input", str(groove_file), "--fast", "--headless", "--model", str(model), "--control-port", "0"]
@@ -97,7 +98,7 @@ def test_file_replay_writes_outputs_and_streams_osc(tmp_path: Path, groove_file:
     config = tmp_path / "show.toml"  # every flag settable in the config file
     config.write_text(f'input = "{groove_file}"\nfast = true\nheadless = true\nstyle = "waltz"\n'
                       f'osc = ["127.0.0.1:{listener.port}"]\ncontrol-port = 0\nmodel = "{model}"\n'
-                      f'smoothing = 3.0\n')
+                      f'smoothing = 3.0\naccent = 0.2\n')
     done = run_app("--config", str(config), "--out", str(tmp_path / "out"))
     listener.close()
     messages = listener.messages()
@@ -111,6 +112,7 @@ def test_file_replay_writes_outputs_and_streams_osc(tmp_path: Path, groove_file:
     assert abs(report["tempo_bpm"] - 124.0) < 2.5
     assert report["style"]["waltz"] == 1.0
     assert report["output_smoothing"] == {"min_cutoff_hz": 3.0}
+    assert report["beat_accent"] == {"depth": 0.2}
     frames = [m for m in messages if m.address == "/choreo/frame"]
     assert len(frames) == 300
     pose_messages = [m for m in messages if m.address == "/choreo/pose"]

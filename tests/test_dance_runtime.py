@@ -250,7 +250,8 @@ def test_bad_sampling_or_guard_settings_are_one_line_errors(tmp_path):
     shutil.copy(source, target)
     good = json.loads(source.with_suffix(".json").read_text())
     for key, bad in (("sampling", {"noise_correlation": "lots"}), ("stall_guard", {"frames": 10}),
-                     ("output_smoothing", {"min_cutoff_hz": -4.0}), ("output_smoothing", {"hz": 4})):
+                     ("output_smoothing", {"min_cutoff_hz": -4.0}), ("output_smoothing", {"hz": 4}),
+                     ("beat_accent", {"depth": 2.0}), ("beat_accent", {"amount": 0.1})):
         meta = dict(good, **{key: bad})
         target.with_suffix(".json").write_text(json.dumps(meta))
         with pytest.raises(DanceModelError, match=key):
@@ -264,7 +265,7 @@ def test_output_smoothing_cuts_jitter_keeps_bones_and_feeds_back_the_raw_pose():
     assert meta["output_smoothing"]["min_cutoff_hz"] > 0
     runs = {}
     for smoothing in (True, False):
-        runtime = DanceRuntime(DEFAULT_MODEL, output_smoothing=smoothing)
+        runtime = DanceRuntime(DEFAULT_MODEL, output_smoothing=smoothing, beat_accent=False)
         poses = dance(runtime, 300, "rumba")
         runs[smoothing] = (poses, runtime.features.copy())
     (smooth, smooth_features), (raw, raw_features) = runs[True], runs[False]
@@ -275,3 +276,24 @@ def test_output_smoothing_cuts_jitter_keeps_bones_and_feeds_back_the_raw_pose():
     skeleton = DanceRuntime(DEFAULT_MODEL).skeleton
     lengths = np.linalg.norm(link_vectors(smooth, skeleton), axis=-1)
     np.testing.assert_allclose(lengths, np.broadcast_to(skeleton.lengths, lengths.shape), atol=1e-5)
+
+
+def test_beat_accent_puts_the_slow_moments_on_the_beats_and_feeds_back_the_model_pose():
+    """Output only (the model danced the same) and the dance's slowest frames move onto the beats."""
+    meta = json.loads(DEFAULT_MODEL.with_suffix(".json").read_text())
+    assert meta["beat_accent"]["depth"] > 0
+    runs = {}
+    for accent in ({"depth": 0.5}, False):
+        runtime = DanceRuntime(DEFAULT_MODEL, beat_accent=accent)
+        poses = dance(runtime, 600, "cha-cha", fire_every=12)
+        runs[bool(accent)] = (poses, runtime.features.copy())
+        assert runtime.beat_accent == (accent or None)
+    (accented, accented_features), (plain, plain_features) = runs[True], runs[False]
+    np.testing.assert_array_equal(accented_features, plain_features)
+
+    def beat_over_offbeat_speed(poses):
+        speed = np.linalg.norm(np.diff(poses, axis=0), axis=-1).mean(1)[50:]  # frame k -> k + 1
+        since = (np.arange(len(speed)) + 51) % 12
+        return speed[(since <= 1) | (since == 11)].mean() / speed[np.abs(since - 6) <= 1].mean()
+
+    assert beat_over_offbeat_speed(accented) < 0.8 * beat_over_offbeat_speed(plain)

@@ -27,6 +27,8 @@ the current pose (one visible step), at most once per 2 x `frames`. `kicks` coun
 
 The metadata's "output_smoothing" (realtime/dance/smoothing.py) low-passes the poses on their way
 out (not the poses fed back to the model); `output_smoothing=False` turns it off, a dict overrides it.
+Then its "beat_accent" (realtime/dance/accent.py) time-warps them so the dance slows into each beat;
+`beat_accent=False` turns it off, a dict overrides it.
 """
 
 from __future__ import annotations
@@ -40,6 +42,7 @@ from pathlib import Path
 import numpy as np
 import onnxruntime as ort
 
+from realtime.dance.accent import BeatAccent
 from realtime.dance.smoothing import OneEuroSmoother
 from realtime.mel import MelConfig
 from realtime.pose import FEATURES, HEIGHT, TURN, UNIT_SLICE, VELOCITY, RootIntegrator, Skeleton
@@ -129,7 +132,7 @@ class DanceRuntime:
                  mel_config: MelConfig | None = None, joint_names: list[str] | None = None,
                  anchor_mode: str = "bank", seed: int = 0, temperature: float | None = None,
                  smooth: bool = True, stall_guard: bool = True,
-                 output_smoothing: bool | dict = True) -> None:
+                 output_smoothing: bool | dict = True, beat_accent: bool | dict = True) -> None:
         if anchor_mode not in ANCHOR_MODES:
             raise ValueError(f"anchor mode must be one of {', '.join(ANCHOR_MODES)}")
         self.model_path = Path(model_path)
@@ -195,6 +198,13 @@ class DanceRuntime:
             raise DanceModelError(f"{self.model_path.with_suffix('.json').name}: bad output_smoothing "
                                   f"settings ({error})") from None
         self.output_smoothing = settings or None
+        settings = self.meta.get("beat_accent") if beat_accent is True else (beat_accent or None)
+        try:
+            self._accent = BeatAccent(fps, **(settings or {"depth": 0.0}))
+        except (TypeError, ValueError) as error:
+            raise DanceModelError(f"{self.model_path.with_suffix('.json').name}: bad beat_accent "
+                                  f"settings ({error})") from None
+        self.beat_accent = settings if self._accent.depth else None
         self.anchor_mode = anchor_mode
         self._bank = {name: np.asarray(poses, np.float32)
                       for name, poses in self.meta.get("anchor_bank", {}).items() if poses}
@@ -227,6 +237,7 @@ class DanceRuntime:
         self._settled: np.ndarray | None = None
         self._integrator = RootIntegrator(self.skeleton)
         self._smoother.reset()
+        self._accent.reset()
         self.frame = 0
         self.features = np.zeros(FEATURES, np.float32)
         self._centre: np.ndarray | None = None
@@ -355,4 +366,5 @@ class DanceRuntime:
             self._watch_stall(self.features)
         self.frame += 1
         shown = self._energised(pose[0], min(max(float(energy), 0.0), 2.0))
-        return self._integrator.process(self._smoother.process(shown))
+        shown = self._accent.process(self._smoother.process(shown), phase, period)
+        return self._integrator.process(shown)
