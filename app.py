@@ -157,7 +157,7 @@ def open_source(args: argparse.Namespace):
     paced = not args.fast and not (args.headless and args.record is not None)
     # Paced, a block is the latency to the first frame; unpaced, bigger blocks batch the analysis
     # (frames are the same at any block size) and match what `realtime.bench`'s replay measures.
-    block = 1024 if paced else 4096
+    block = 1024 if paced else FileSource.FAST_BLOCK
     if choice == "demo":
         seconds = args.duration or DEMO_SECONDS
         source = FileSource(demo_groove_wav(44100, seconds, args.seed), block_size=block, realtime=paced)

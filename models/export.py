@@ -37,7 +37,7 @@ STALL_GUARD = {"frames": 50, "min_speed": 0.3}
 # Output smoothing of a sampling model's dance (realtime.dance.smoothing; chosen on valid): a 4 Hz
 # low-pass on the pose features, about one frame of lag. Measured: FID_k 273 -> 48, PFC 1.30 -> 0.93.
 OUTPUT_SMOOTHING = {"min_cutoff_hz": 4.0}
-# Beat accent of the LSTM-MDN's dance (realtime.dance.accent; chosen on valid): shown time runs at
+# Beat accent of every dance (realtime.dance.accent; chosen on valid): shown time runs at
 # 0.9x on each beat and 1.1x half a beat later; the comparison's "no accent" row shows its effect.
 BEAT_ACCENT = {"depth": 0.1}
 
@@ -147,7 +147,7 @@ def metadata(model, meta: dict, onnx_path: Path, checkpoint: Path) -> dict:
             "sampling": SAMPLING if model.arch == "lstm_mdn" else None,
             "stall_guard": STALL_GUARD if model.arch == "lstm_mdn" else None,
             "output_smoothing": OUTPUT_SMOOTHING if model.arch == "lstm_mdn" else None,
-            "beat_accent": BEAT_ACCENT if model.arch == "lstm_mdn" else None,
+            "beat_accent": BEAT_ACCENT,
             "trained_styles": meta.get("trained_styles", meta["styles"]),
             "state_shapes": [list(s) for s in model.state_shapes()],
             "receptive_field_frames": model.receptive_field(), "parameters": meta["parameters"],

@@ -40,7 +40,7 @@ class _PoseCollector:
 
 
 def dance_to_audio(audio: str | Path, runtime: DanceRuntime, style, seed: int = 0,
-                   block_size: int = 1024, max_frames: int | None = None) -> tuple[np.ndarray, list]:
+                   block_size: int = FileSource.FAST_BLOCK, max_frames: int | None = None) -> tuple[np.ndarray, list]:
     """Poses [frames, 21, 3] and the frames on which the online tracker fired a beat, danced by
     the show's own engine (the one pipeline), as fast as it goes."""
     source = FileSource(audio, block_size=block_size, realtime=False)

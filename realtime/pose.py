@@ -182,28 +182,31 @@ class RootIntegrator:
         self.reset()
 
     def reset(self) -> None:
-        self.xz = self._start[0].copy()
+        self._x, self._z = (float(v) for v in self._start[0])
         self.theta = self._start[1]
         self._started = False
+
+    @property
+    def xz(self) -> np.ndarray:
+        """The root's position on the floor (x, z), metres."""
+        return np.array([self._x, self._z])
 
     def process(self, features: np.ndarray) -> np.ndarray:
         """One feature frame [64] -> world positions [21, 3] float32.
 
         Per-frame scalars use `math` (numpy's small-array overhead was a third of a frame's cost)."""
-        f = np.asarray(features, dtype=np.float64)
+        f = features
         if self._started:
             c, s = math.cos(self.theta), math.sin(self.theta)
             vx, vz = float(f[VELOCITY.start]), float(f[VELOCITY.start + 1])
-            self.xz = self.xz + np.array([c * vx + s * vz, -s * vx + c * vz])  # rotation_y(theta) @ v
+            self._x += c * vx + s * vz  # rotation_y(theta) @ v
+            self._z += -s * vx + c * vz
             self.theta = (self.theta + float(f[TURN]) + math.pi) % (2 * math.pi) - math.pi
         self._started = True
         c, s = math.cos(self.theta), math.sin(self.theta)
         to_world_t = np.array([[c, 0.0, -s], [0.0, 1.0, 0.0], [s, 0.0, c]])  # rotation_y(theta).T
-        body = body_positions(f, self._lengths, self._ancestry)
-        world = body @ to_world_t
-        world[:, 0] += self.xz[0]
-        world[:, 1] += f[HEIGHT]
-        world[:, 2] += self.xz[1]
+        world = body_positions(f, self._lengths, self._ancestry) @ to_world_t
+        world += (self._x, float(f[HEIGHT]), self._z)
         return world.astype(np.float32)
 
 

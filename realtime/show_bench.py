@@ -51,7 +51,7 @@ def _percentiles(values: list[float], name: str, unit: str) -> dict:
 
 def replay(seconds: float = 180.0) -> dict:
     """A 3-minute song through the engine as fast as it goes: analysis + model, no outputs."""
-    source = FileSource(demo_groove_wav(44100, seconds), block_size=4096)
+    source = FileSource(demo_groove_wav(44100, seconds), block_size=FileSource.FAST_BLOCK)
     runtime = DanceRuntime(MODEL[0], fps=FPS, mel_config=MelConfig(source.sample_rate, FPS))
     engine = Engine(source, runtime, fps=FPS)
     began = time.perf_counter()
