@@ -125,21 +125,6 @@ def check_metadata(meta: dict, fps: int, mel: MelConfig, joint_names: list[str] 
         raise DanceModelError("dance model skeleton joint order differs from the runtime skeleton")
 
 
-class ChunkedDraws:
-    """Per-frame random draws made `chunk` frames at a time: one numpy call per chunk instead of
-    one per frame (a per-frame cost), consumed in order, so a seed still gives one sequence."""
-
-    def __init__(self, draw, chunk: int = 256) -> None:
-        self._draw, self._chunk = draw, chunk
-        self._rows, self._next = [], 0
-
-    def next(self):
-        if self._next == len(self._rows):
-            self._rows, self._next = self._draw(self._chunk), 0
-        self._next += 1
-        return self._rows[self._next - 1]
-
-
 class DanceRuntime:
     """Streaming dancer: `step` once per video frame, `reset` between songs."""
 
@@ -245,14 +230,7 @@ class DanceRuntime:
         self._feed_beat = np.zeros((1, 4), np.float32)
         self._feed_fired = np.zeros((1, 1), np.float32)
         self._rng = np.random.default_rng(self.seed)
-        if self._samples:
-            picks, noise = np.random.default_rng((self.seed, 1)), np.random.default_rng((self.seed, 2))
-            mixtures, innovation = self._mixtures, self._innovation
-            self._uniforms = ChunkedDraws(lambda n: picks.random(n).tolist())
-            self._gumbels = ChunkedDraws(lambda n: picks.gumbel(size=(n, 1, mixtures)).astype(np.float32))
-            # the AR(1) innovations, pre-scaled: noise = correlation * noise + innovation * N(0, 1)
-            self._innovations = ChunkedDraws(
-                lambda n: innovation * noise.standard_normal((n, 1, FEATURES), np.float32))
+        self._noise_rng = np.random.default_rng((self.seed, 1))
         self._gumbel: np.ndarray | None = None
         self._noise: np.ndarray | None = None
         self.mixture: np.ndarray | None = None
@@ -362,13 +340,12 @@ class DanceRuntime:
                  "beat": beat_vec, "style": style.reshape(1, -1), "fired": self._feed_fired,
                  "anchor_valid": self._anchor_valid, "anchor_in": self._anchor}
         if self._samples:
-            if self._gumbel is None or self._uniforms.next() >= self._hold:
-                self._gumbel = self._gumbels.next()
-            if self._noise is None:  # the first frame: N(0, 1) itself
-                self._noise = self._innovations.next() / self._innovation
-            else:  # in place: the feed is copied by onnxruntime
-                self._noise *= self._correlation
-                self._noise += self._innovations.next()
+            rng = self._noise_rng
+            if self._gumbel is None or rng.random() >= self._hold:
+                self._gumbel = rng.gumbel(size=(1, self._mixtures)).astype(np.float32)
+            fresh = rng.standard_normal((1, FEATURES), np.float32)
+            self._noise = fresh if self._noise is None else \
+                self._correlation * self._noise + self._innovation * fresh
             feeds["gumbel"], feeds["noise"] = self._gumbel, self._noise
             feeds["temperature"] = self._temperature
         feeds.update(zip(self._state_names, self._states))
