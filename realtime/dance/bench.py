@@ -1,12 +1,13 @@
 """Dance step cost on one thread: streaming step graph vs recomputing the receptive field per frame.
 
-`run(quick)` returns a JSON-able dict; `python -m realtime.dance.bench` prints it. The recompute
+`run(quick)` returns a JSON-able dict; `python -m realtime.dance.bench [--model PATH]` prints it. The recompute
 baseline is the exported whole-window graph (models/<name>_window.onnx) over one receptive field,
 which is how Listen to Dance ran inference (the whole history re-run for every new frame).
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 import time
 from pathlib import Path
@@ -68,4 +69,7 @@ def run(quick: bool = True, model_path: Path = DEFAULT_MODEL, temperature: float
 
 
 if __name__ == "__main__":
-    print(json.dumps(run(quick=False)))
+    parser = argparse.ArgumentParser(prog="python -m realtime.dance.bench", description=__doc__.splitlines()[0])
+    parser.add_argument("--model", type=Path, default=DEFAULT_MODEL, help="step model (.onnx; its "
+                        "_window.onnx beside it, if exported, is the recompute baseline)")
+    print(json.dumps(run(quick=False, model_path=parser.parse_args().model)))
