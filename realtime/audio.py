@@ -91,8 +91,8 @@ class FileSource:
     """
 
     CHUNK_FRAMES = 1 << 16  # frames decoded at once (rounded to whole blocks)
-    # Block for replay as fast as it goes: the analysis batches a block's hops and frames (the dance
-    # is the same at any block size), and the model's steps then run back to back, caches warm.
+    # Block for replay as fast as it goes: the analysis batches a block's hops and frames, so bigger
+    # blocks cost less per frame (the dance is the same at any block size).
     FAST_BLOCK = 1 << 16
 
     def __init__(self, path: str | Path | BinaryIO, block_size: int = 1024, realtime: bool = False) -> None:
