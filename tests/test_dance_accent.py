@@ -65,6 +65,15 @@ def test_a_jumping_phase_never_runs_time_backwards():
         assert 0.0 <= accent.lag_frames <= 2.0 * FPS / math.pi + 1e-9  # period clamped at 2 s
 
 
+def test_a_broken_beat_clock_holds_the_warp():
+    accent = BeatAccent(FPS, 0.5)
+    steady(accent, 30)
+    held = accent.lag_frames
+    for bad in (math.nan, math.inf):
+        out = accent.process(np.ones(FEATURES), bad, bad)
+        assert np.isfinite(out).all() and accent.lag_frames == held
+
+
 def test_bad_depth_is_refused():
     with pytest.raises(ValueError, match="depth"):
         BeatAccent(FPS, 1.5)

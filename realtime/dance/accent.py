@@ -56,8 +56,11 @@ class BeatAccent:
         newest = self._count % size
         self._frames[newest] = features
         self._count += 1
-        period = min(max(period_s, 0.0), MAX_PERIOD_S)
-        lag = self._scale * period * (1.0 + math.sin(2.0 * math.pi * phase))
+        if math.isfinite(phase) and math.isfinite(period_s):
+            period = min(max(period_s, 0.0), MAX_PERIOD_S)
+            lag = self._scale * period * (1.0 + math.sin(2.0 * math.pi * phase))
+        else:  # a broken beat clock holds the warp where it was
+            lag = self._lag or 0.0
         lag = min(lag, self._count - 1)  # the first frames have no history to show
         # shown time advanced 1 - (change of lag) frames; a re-phased tracker can jump the lag
         rate = 1.0 if self._lag is None else min(max(1.0 - (lag - self._lag), 0.0), 2.0)
