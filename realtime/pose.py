@@ -195,18 +195,17 @@ class RootIntegrator:
         """One feature frame [64] -> world positions [21, 3] float32.
 
         Per-frame scalars use `math` (numpy's small-array overhead was a third of a frame's cost)."""
-        f = features
         if self._started:
             c, s = math.cos(self.theta), math.sin(self.theta)
-            vx, vz = float(f[VELOCITY.start]), float(f[VELOCITY.start + 1])
+            vx, vz = float(features[VELOCITY.start]), float(features[VELOCITY.start + 1])
             self._x += c * vx + s * vz  # rotation_y(theta) @ v
             self._z += -s * vx + c * vz
-            self.theta = (self.theta + float(f[TURN]) + math.pi) % (2 * math.pi) - math.pi
+            self.theta = (self.theta + float(features[TURN]) + math.pi) % (2 * math.pi) - math.pi
         self._started = True
         c, s = math.cos(self.theta), math.sin(self.theta)
         to_world_t = np.array([[c, 0.0, -s], [0.0, 1.0, 0.0], [s, 0.0, c]])  # rotation_y(theta).T
-        world = body_positions(f, self._lengths, self._ancestry) @ to_world_t
-        world += (self._x, float(f[HEIGHT]), self._z)
+        world = body_positions(features, self._lengths, self._ancestry) @ to_world_t
+        world += (self._x, float(features[HEIGHT]), self._z)
         return world.astype(np.float32)
 
 

@@ -15,6 +15,7 @@ import pytest
 import soundfile as sf
 from conftest import REPO
 
+from realtime.audio import FileSource
 from realtime.dance import DEFAULT_MODEL, BeatClock, BeatPhase, DanceModelError, DanceRuntime, parse_style
 from realtime.pose import link_vectors
 from realtime.skeleton import JOINT_NAMES
@@ -297,3 +298,19 @@ def test_beat_accent_puts_the_slow_moments_on_the_beats_and_feeds_back_the_model
         return speed[(since <= 1) | (since == 11)].mean() / speed[np.abs(since - 6) <= 1].mean()
 
     assert beat_over_offbeat_speed(accented) < 0.8 * beat_over_offbeat_speed(plain)
+
+
+def test_replay_block_size_does_not_change_the_dance():
+    """`--fast` reads big blocks (FileSource.FAST_BLOCK); the live path reads small ones: same dance."""
+    import io
+
+    from models.generate import dance_to_audio
+    from realtime.groove import demo_groove_wav
+
+    wav = demo_groove_wav(44100, 12.0).getvalue()
+    runs = [dance_to_audio(io.BytesIO(wav), DanceRuntime(), "waltz", 0, block_size=size)
+            for size in (1024, FileSource.FAST_BLOCK)]
+    (small, small_beats), (big, big_beats) = runs
+    assert small.shape == big.shape == (300, 21, 3)
+    np.testing.assert_array_equal(small, big)
+    assert small_beats == big_beats
