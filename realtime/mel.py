@@ -76,7 +76,9 @@ class MelConfig:
 class StreamingMel:
     """Turns a stream of mono samples into causal log-mel frames, one per video frame."""
 
-    FRAMES_PER_BATCH = 256  # bounds memory when a whole file arrives in one block
+    # frames per FFT call when a block completes many: small enough to stay in cache (256 frames
+    # at 44.1 kHz, 4 MB, ran several times slower per frame than 16)
+    FRAMES_PER_BATCH = 16
 
     def __init__(self, config: MelConfig) -> None:
         self.config = config
