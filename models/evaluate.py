@@ -61,6 +61,7 @@ def summarise(dances: list[dict], reference_k: np.ndarray, reference_g: np.ndarr
                                                                np.asarray(skeleton.lengths))),
         "freeze_rate": per(lambda d: M.freeze_rate(d["positions"])),
         "mean_joint_speed": per(lambda d: float(M.mean_joint_speed(d["positions"]).mean())),
+        "limb_speed": per(lambda d: M.limb_speed(d["positions"])),
         "acf_period_beats_median": float(np.median(periods)) if len(periods) else float("nan"),
         "acf_period_near_integer_beats": float(np.mean(np.abs(periods - np.round(periods)) < 0.15))
         if len(periods) else float("nan"),
@@ -248,7 +249,8 @@ and 1.25 frames), music beats from the dataset / the folder's .beats; "BAS ½-be
 scored against beats moved by half a beat (the control: a dance that follows the beat loses score
 there). PFC = EDGE's foot-contact score (m/frame). skate = fraction of floor-contact frames (foot
 < 10 cm) whose foot slides > 0.3 m/s. bone err = mean relative link-length deviation from the fixed
-skeleton. freeze = fraction of 2 s windows with mean joint speed < 1 cm/s. ACF period = lag of the
+skeleton. freeze = fraction of 2 s windows with mean joint speed < 1 cm/s. limb speed = mean speed
+of the joints relative to the pelvis (the body's own motion, without travel). ACF period = lag of the
 highest autocorrelation peak of body-frame joint motion, in beats (real ballroom: 2 cha-cha/rumba,
 3 waltz, 6 tango); "ACF ≈ int" = fraction of dances whose period is within 0.15 of a whole beat
 count."""
@@ -256,10 +258,10 @@ count."""
 
 def markdown_table(rows: dict[str, dict], title: str) -> str:
     cols = ["FID_k", "FID_g", "Div_k", "Div_g", "BAS", "BAS_half_beat_shift", "PFC", "foot_skating",
-            "bone_length_error", "freeze_rate", "mean_joint_speed", "acf_period_beats_median",
+            "bone_length_error", "freeze_rate", "mean_joint_speed", "limb_speed", "acf_period_beats_median",
             "acf_period_near_integer_beats"]
     heads = ["FID_k", "FID_g", "Div_k", "Div_g", "BAS", "BAS ½-beat", "PFC", "skate", "bone err",
-             "freeze", "speed m/s", "ACF period (beats)", "ACF ≈ int"]
+             "freeze", "speed m/s", "limb speed m/s", "ACF period (beats)", "ACF ≈ int"]
     lines = [f"**{title}**", "", "| row | " + " | ".join(heads) + " |",
              "|---|" + "---|" * len(heads)]
     for name, values in rows.items():

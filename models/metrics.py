@@ -206,6 +206,13 @@ def mean_joint_speed(positions: np.ndarray, fps: int = FPS) -> np.ndarray:
     return np.linalg.norm(np.diff(positions, axis=0), axis=-1).mean(1) * fps
 
 
+def limb_speed(positions: np.ndarray, fps: int = FPS) -> float:
+    """Mean speed of the joints relative to the pelvis, m/s: how much the body moves, apart from
+    travelling the floor (mean_joint_speed mixes the two)."""
+    relative = positions[:, 1:] - positions[:, :1]
+    return float(np.linalg.norm(np.diff(relative, axis=0), axis=-1).mean() * fps)
+
+
 def freeze_rate(positions: np.ndarray, fps: int = FPS, window_s: float = 2.0,
                 threshold: float = 0.01) -> float:
     """Fraction of 2 s windows whose mean joint speed is below 1 cm/s."""

@@ -68,3 +68,12 @@ def test_pfc_and_dominant_period_on_real_dance(dances):
     assert abs(period - round(period)) < 0.15 and round(period) in (3, 6)
     still = np.repeat(motion[:1], 200, 0)
     assert M.pfc(still) == 0.0 and M.pfc(motion) > 0.0
+
+
+def test_limb_speed_ignores_travel_and_sees_the_body_move(dances):
+    motion, _ = dances[0]
+    travelling = motion + np.linspace(0.0, 100.0, len(motion))[:, None, None] * np.array([1.0, 0.0, 0.0])
+    assert M.limb_speed(travelling) == pytest.approx(M.limb_speed(motion), rel=1e-4)
+    assert M.mean_joint_speed(travelling).mean() > M.mean_joint_speed(motion).mean() + 0.5
+    still_body = np.repeat(motion[:1], len(motion), 0) + (motion[:, :1] - motion[:1, :1])
+    assert M.limb_speed(still_body) < 1e-4 < 0.1 < M.limb_speed(motion)
