@@ -76,8 +76,8 @@ class MelConfig:
 class StreamingMel:
     """Turns a stream of mono samples into causal log-mel frames, one per video frame."""
 
-    # frames per FFT call when a block completes many: small enough to stay in cache (256 frames
-    # at 44.1 kHz, 4 MB, ran several times slower per frame than 16)
+    # frames per FFT call when a block completes many: few enough to stay in cache (256 frames at
+    # 44.1 kHz are 4 MB of windows; with 16, `--fast` replay went from 63x to 85x real time)
     FRAMES_PER_BATCH = 16
 
     def __init__(self, config: MelConfig) -> None:
