@@ -77,7 +77,8 @@ class StreamingMel:
     """Turns a stream of mono samples into causal log-mel frames, one per video frame."""
 
     # frames per FFT call when a block completes many: few enough to stay in cache (256 frames at
-    # 44.1 kHz are 4 MB of windows; with 16, `--fast` replay went from 63x to 85x real time)
+    # 44.1 kHz are 4 MB of windows, which cost several times more per frame while other processes
+    # shared the cache; on an idle machine 16 and 256 replay equally fast)
     FRAMES_PER_BATCH = 16
 
     def __init__(self, config: MelConfig) -> None:
