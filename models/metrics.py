@@ -208,7 +208,9 @@ def mean_joint_speed(positions: np.ndarray, fps: int = FPS) -> np.ndarray:
 
 def limb_speed(positions: np.ndarray, fps: int = FPS) -> float:
     """Mean speed of the joints relative to the pelvis, m/s: how much the body moves, apart from
-    travelling the floor (mean_joint_speed mixes the two)."""
+    travelling the floor (mean_joint_speed mixes the two). NaN for fewer than two frames."""
+    if len(positions) < 2:
+        return float("nan")
     relative = positions[:, 1:] - positions[:, :1]
     return float(np.linalg.norm(np.diff(relative, axis=0), axis=-1).mean() * fps)
 

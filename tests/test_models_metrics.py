@@ -77,3 +77,4 @@ def test_limb_speed_ignores_travel_and_sees_the_body_move(dances):
     assert M.mean_joint_speed(travelling).mean() > M.mean_joint_speed(motion).mean() + 0.5
     still_body = np.repeat(motion[:1], len(motion), 0) + (motion[:, :1] - motion[:1, :1])
     assert M.limb_speed(still_body) < 1e-4 < 0.1 < M.limb_speed(motion)
+    assert np.isnan(M.limb_speed(motion[:1]))  # one frame has no speed: NaN, not a warning
