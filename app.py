@@ -83,6 +83,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--accent", type=float, default=None, metavar="DEPTH",
                    help="beat accent, 0..1: the dance slows to 1 - DEPTH of its speed on each beat "
                         "and speeds up to 1 + DEPTH between beats; 0 = off (default: the model's own)")
+    p.add_argument("--foot-pin", action=argparse.BooleanOptionalAction, default=None,
+                   help="hold a planted foot on the floor (bending the knee) instead of letting it "
+                        "skate (default: the model's own)")
     p.add_argument("--config", type=Path, default=None, metavar="FILE.toml", help="read flags from a TOML file")
     p.add_argument("--version", action="version", version=f"choreo {version()}")
     return p
@@ -115,6 +118,8 @@ def load_config(path: Path, parser: argparse.ArgumentParser) -> dict:
             value = Path(value)
         elif dest == "osc" and isinstance(value, str):
             value = [value]
+        elif action.nargs == 0 and not isinstance(value, bool):  # an on/off flag
+            raise UsageError(f"config file {path}: {key} must be true or false")
         elif action.type is not None and not isinstance(value, bool):
             try:
                 value = action.type(value)
@@ -190,7 +195,8 @@ def build_show(args: argparse.Namespace) -> Show:
     source, label, audio_path = open_source(args)
     runtime = DanceRuntime(args.model, fps=args.fps, mel_config=MelConfig(source.sample_rate, args.fps),
                            joint_names=list(JOINT_NAMES), seed=args.seed, temperature=args.temperature,
-                           output_smoothing=smoothing, beat_accent=accent)
+                           output_smoothing=smoothing, beat_accent=accent,
+                           foot_pin=True if args.foot_pin is None else args.foot_pin)
     stage = StageSink(args.fps, RenderStyle().pulse_decay_s, keep_history=args.record is not None)
     sinks: list = [stage]
     targets = [t for t in (args.osc or [DEFAULT_OSC]) if t.lower() != "none"]
@@ -219,6 +225,7 @@ def report(show: Show, args: argparse.Namespace, wall_s: float) -> dict:
         "temperature": show.engine.runtime.temperature,
         "output_smoothing": show.engine.runtime.output_smoothing,
         "beat_accent": show.engine.runtime.beat_accent,
+        "foot_pin": show.engine.runtime.foot_pin,
         "style": show.engine.state.blend, "fps": args.fps, "frames": stats.frames,
         "danced_seconds": round(seconds, 2), "beats": stats.beats,
         "tempo_bpm": round(stats.last_bpm, 1), "idle_frames": stats.idle_frames,

@@ -10,7 +10,7 @@ evaluated model's JSON (at its default temperature).
 
 SPEC: `models/x.onnx`, `models/x.onnx@0.5` (a sampling model at temperature 0.5; `@0.5,iid` draws
 its noise independently every frame, the sampling ablation; `,noguard` turns the stall guard off,
-`,raw` the output smoothing, `,noaccent` the beat accent),
+`,raw` the output smoothing, `,noaccent` the beat accent, `,nopin` the foot pinning),
 or a per-style set
 `models/x_per_style.json` (one model per style, Follow the Music's per-style weights), also with
 `@T`. Repeat `--model` to compare in one run.
@@ -124,6 +124,7 @@ class Candidate:
     guard: bool = True
     output_smoothing: bool = True
     beat_accent: bool = True
+    foot_pin: bool = True
     _runtimes: dict = field(default_factory=dict)
 
     @classmethod
@@ -134,12 +135,12 @@ class Candidate:
             temperature = float(temp) if temp else None
         except ValueError:
             raise DanceModelError(f"bad temperature in model spec {spec!r} (use PATH@0.7)") from None
-        unknown = set(flags) - {"iid", "noguard", "raw", "noaccent"}
+        unknown = set(flags) - {"iid", "noguard", "raw", "noaccent", "nopin"}
         if unknown:
             raise DanceModelError(f"bad option {sorted(unknown)[0]!r} in model spec {spec!r} "
-                                  f"(known: iid, noguard, raw, noaccent)")
+                                  f"(known: iid, noguard, raw, noaccent, nopin)")
         smooth, guard, output = "iid" not in flags, "noguard" not in flags, "raw" not in flags
-        accent = "noaccent" not in flags
+        accent, pin = "noaccent" not in flags, "nopin" not in flags
         path = Path(path_text)
         if path.suffix == ".json":
             try:
@@ -149,8 +150,8 @@ class Candidate:
             if data.get("format") != STYLE_SET_FORMAT:
                 raise DanceModelError(f"{path} is not a {STYLE_SET_FORMAT} file")
             return cls(spec, {k: path.parent / v for k, v in data["models"].items()}, temperature,
-                       smooth, guard, output, accent)
-        return cls(spec, {"*": path}, temperature, smooth, guard, output, accent)
+                       smooth, guard, output, accent, pin)
+        return cls(spec, {"*": path}, temperature, smooth, guard, output, accent, pin)
 
     @property
     def label(self) -> str:
@@ -158,7 +159,8 @@ class Candidate:
         name = Path(self.spec.partition("@")[0]).stem
         return name + (f" T={first.temperature:g}" if first.temperature is not None else "") + \
             ("" if self.smooth else " iid noise") + ("" if self.guard else " no stall guard") + \
-            ("" if self.output_smoothing else " unsmoothed") + ("" if self.beat_accent else " no accent")
+            ("" if self.output_smoothing else " unsmoothed") + ("" if self.beat_accent else " no accent") + \
+            ("" if self.foot_pin else " no foot pin")
 
     @property
     def default_path(self) -> Path:
@@ -171,7 +173,8 @@ class Candidate:
             self._runtimes[key] = DanceRuntime(path, anchor_mode=mode, temperature=self.temperature,
                                                smooth=self.smooth, stall_guard=self.guard,
                                                output_smoothing=self.output_smoothing,
-                                               beat_accent=self.beat_accent)
+                                               beat_accent=self.beat_accent,
+                                               foot_pin=self.foot_pin)
         return self._runtimes[key]
 
 
@@ -420,7 +423,7 @@ def main(argv=None) -> int:
         for candidate in candidates:
             if candidate.temperature is not None or \
                     not (candidate.smooth and candidate.guard and candidate.output_smoothing
-                         and candidate.beat_accent) \
+                         and candidate.beat_accent and candidate.foot_pin) \
                     or "*" not in candidate.models:
                 continue  # store only what the model does at its own default settings
             meta_path = candidate.default_path.with_suffix(".json")

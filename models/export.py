@@ -40,6 +40,9 @@ OUTPUT_SMOOTHING = {"min_cutoff_hz": 4.0}
 # Beat accent of every dance (realtime.dance.accent; chosen on valid): shown time runs at
 # 0.9x on each beat and 1.1x half a beat later; the comparison's "no accent" row shows its effect.
 BEAT_ACCENT = {"depth": 0.1}
+# Foot pinning of every dance (realtime.dance.foot_pin; the FootPin defaults, first settings tried,
+# checked on valid with seeds the evaluation does not use); the "no foot pin" row shows its effect.
+FOOT_PIN = {"contact_height": 0.10, "pin_speed": 0.01, "max_stretch": 0.15, "release_decay": 0.5}
 
 
 class StepGraph(nn.Module):
@@ -148,6 +151,7 @@ def metadata(model, meta: dict, onnx_path: Path, checkpoint: Path) -> dict:
             "stall_guard": STALL_GUARD if model.arch == "lstm_mdn" else None,
             "output_smoothing": OUTPUT_SMOOTHING if model.arch == "lstm_mdn" else None,
             "beat_accent": BEAT_ACCENT,
+            "foot_pin": FOOT_PIN,
             "trained_styles": meta.get("trained_styles", meta["styles"]),
             "state_shapes": [list(s) for s in model.state_shapes()],
             "receptive_field_frames": model.receptive_field(), "parameters": meta["parameters"],

@@ -52,7 +52,7 @@ def test_version_and_help() -> None:
     done = run_app("--help")
     for flag in ("--input", "--device", "--list-devices", "--model", "--style", "--fps", "--osc",
                  "--osc-schema", "--control-port", "--window", "--headless", "--record", "--out",
-                 "--fast", "--seed", "--config", "--version"):
+                 "--fast", "--seed", "--foot-pin", "--no-foot-pin", "--config", "--version"):
         assert flag in done.stdout
 
 
@@ -82,6 +82,9 @@ def test_bad_config_and_corrupt_model(tmp_path: Path, groove_file: Path, model: 
     config.write_text("style = 'tango'\nbogus = 1\n")
     done = run_app("--config", str(config))
     assert done.returncode == 2 and "unknown setting 'bogus'" in done.stderr
+    config.write_text("foot-pin = 'yes'\n")
+    done = run_app("--config", str(config))
+    assert done.returncode == 2 and "foot-pin must be true or false" in done.stderr
     config.write_text("style = [unclosed\n")
     done = run_app("--config", str(config))
     assert done.returncode == 2 and "not valid TOML" in done.stderr
@@ -98,7 +101,7 @@ def test_file_replay_writes_outputs_and_streams_osc(tmp_path: Path, groove_file:
     config = tmp_path / "show.toml"  # every flag settable in the config file
     config.write_text(f'input = "{groove_file}"\nfast = true\nheadless = true\nstyle = "waltz"\n'
                       f'osc = ["127.0.0.1:{listener.port}"]\ncontrol-port = 0\nmodel = "{model}"\n'
-                      f'smoothing = 3.0\naccent = 0.2\n')
+                      f'smoothing = 3.0\naccent = 0.2\nfoot-pin = false\n')
     done = run_app("--config", str(config), "--out", str(tmp_path / "out"))
     listener.close()
     messages = listener.messages()
@@ -113,6 +116,7 @@ def test_file_replay_writes_outputs_and_streams_osc(tmp_path: Path, groove_file:
     assert report["style"]["waltz"] == 1.0
     assert report["output_smoothing"] == {"min_cutoff_hz": 3.0}
     assert report["beat_accent"] == {"depth": 0.2}
+    assert report["foot_pin"] is None
     frames = [m for m in messages if m.address == "/choreo/frame"]
     assert len(frames) == 300
     pose_messages = [m for m in messages if m.address == "/choreo/pose"]

@@ -252,7 +252,8 @@ def test_bad_sampling_or_guard_settings_are_one_line_errors(tmp_path):
     good = json.loads(source.with_suffix(".json").read_text())
     for key, bad in (("sampling", {"noise_correlation": "lots"}), ("stall_guard", {"frames": 10}),
                      ("output_smoothing", {"min_cutoff_hz": -4.0}), ("output_smoothing", {"hz": 4}),
-                     ("beat_accent", {"depth": 2.0}), ("beat_accent", {"amount": 0.1})):
+                     ("beat_accent", {"depth": 2.0}), ("beat_accent", {"amount": 0.1}),
+                     ("foot_pin", {"max_stretch": -0.1}), ("foot_pin", {"stretch": 0.1})):
         meta = dict(good, **{key: bad})
         target.with_suffix(".json").write_text(json.dumps(meta))
         with pytest.raises(DanceModelError, match=key):
@@ -298,6 +299,31 @@ def test_beat_accent_puts_the_slow_moments_on_the_beats_and_feeds_back_the_model
         return speed[(since <= 1) | (since == 11)].mean() / speed[np.abs(since - 6) <= 1].mean()
 
     assert beat_over_offbeat_speed(accented) < 0.8 * beat_over_offbeat_speed(plain)
+
+
+def test_foot_pin_plants_a_foot_keeps_bones_and_feeds_back_the_model_pose():
+    """Output only (the model danced the same); with it, far fewer frames have both feet sliding."""
+    from models.metrics import J, pfc
+
+    meta = json.loads(DEFAULT_MODEL.with_suffix(".json").read_text())
+    assert meta["foot_pin"]["max_stretch"] > 0
+    runs = {}
+    for pin in (True, False):
+        runtime = DanceRuntime(DEFAULT_MODEL, foot_pin=pin)
+        runs[pin] = (dance(runtime, 600, "tango"), runtime.features.copy())
+        assert runtime.foot_pin == (meta["foot_pin"] if pin else None)
+    (pinned, pinned_features), (free, free_features) = runs[True], runs[False]
+    np.testing.assert_array_equal(pinned_features, free_features)
+
+    def both_feet_sliding(poses):  # fraction of frames with both ankles moving > 5 mm horizontally
+        ankles = poses[:, [J["L_ankle"], J["R_ankle"]]][:, :, [0, 2]]
+        return float((np.linalg.norm(np.diff(ankles, axis=0), axis=-1).min(1) > 0.005).mean())
+
+    assert both_feet_sliding(pinned) < 0.75 * both_feet_sliding(free)
+    assert pfc(pinned) < pfc(free)
+    skeleton = DanceRuntime(DEFAULT_MODEL).skeleton
+    lengths = np.linalg.norm(link_vectors(pinned, skeleton), axis=-1)
+    np.testing.assert_allclose(lengths, np.broadcast_to(skeleton.lengths, lengths.shape), atol=1e-5)
 
 
 def test_replay_block_size_does_not_change_the_dance():

@@ -28,7 +28,9 @@ the current pose (one visible step), at most once per 2 x `frames`. `kicks` coun
 The metadata's "output_smoothing" (realtime/dance/smoothing.py) low-passes the poses on their way
 out (not the poses fed back to the model); `output_smoothing=False` turns it off, a dict overrides it.
 Then its "beat_accent" (realtime/dance/accent.py) time-warps them so the dance slows into each beat;
-`beat_accent=False` turns it off, a dict overrides it.
+`beat_accent=False` turns it off, a dict overrides it. Last, after forward kinematics, its "foot_pin"
+(realtime/dance/foot_pin.py) holds a planted foot on the floor; `foot_pin=False` turns it off, a
+dict overrides it.
 """
 
 from __future__ import annotations
@@ -43,6 +45,7 @@ import numpy as np
 import onnxruntime as ort
 
 from realtime.dance.accent import BeatAccent
+from realtime.dance.foot_pin import FootPin
 from realtime.dance.smoothing import OneEuroSmoother
 from realtime.mel import MelConfig
 from realtime.pose import FEATURES, HEIGHT, TURN, UNIT_SLICE, VELOCITY, RootIntegrator, Skeleton
@@ -132,7 +135,8 @@ class DanceRuntime:
                  mel_config: MelConfig | None = None, joint_names: list[str] | None = None,
                  anchor_mode: str = "bank", seed: int = 0, temperature: float | None = None,
                  smooth: bool = True, stall_guard: bool = True,
-                 output_smoothing: bool | dict = True, beat_accent: bool | dict = True) -> None:
+                 output_smoothing: bool | dict = True, beat_accent: bool | dict = True,
+                 foot_pin: bool | dict = True) -> None:
         if anchor_mode not in ANCHOR_MODES:
             raise ValueError(f"anchor mode must be one of {', '.join(ANCHOR_MODES)}")
         self.model_path = Path(model_path)
@@ -207,6 +211,13 @@ class DanceRuntime:
             raise DanceModelError(f"{self.model_path.with_suffix('.json').name}: bad beat_accent "
                                   f"settings ({error})") from None
         self.beat_accent = settings if self._accent.depth else None
+        settings = self.meta.get("foot_pin") if foot_pin is True else (foot_pin or None)
+        try:
+            self._foot_pin = FootPin(self.skeleton, **settings) if settings else None
+        except (TypeError, ValueError) as error:
+            raise DanceModelError(f"{self.model_path.with_suffix('.json').name}: bad foot_pin "
+                                  f"settings ({error})") from None
+        self.foot_pin = settings or None
         self.anchor_mode = anchor_mode
         self._bank = {name: np.asarray(poses, np.float32)
                       for name, poses in self.meta.get("anchor_bank", {}).items() if poses}
@@ -240,6 +251,8 @@ class DanceRuntime:
         self._integrator = RootIntegrator(self.skeleton)
         self._smoother.reset()
         self._accent.reset()
+        if self._foot_pin is not None:
+            self._foot_pin.reset()
         self.frame = 0
         self.features = np.zeros(FEATURES, np.float32)
         self._centre: np.ndarray | None = None
@@ -369,4 +382,5 @@ class DanceRuntime:
         self.frame += 1
         shown = self._energised(pose[0], min(max(float(energy), 0.0), 2.0))
         shown = self._accent.process(self._smoother.process(shown), phase, period)
-        return self._integrator.process(shown)
+        world = self._integrator.process(shown)
+        return world if self._foot_pin is None else self._foot_pin.process(world)
