@@ -21,6 +21,7 @@ def test_bench_reports_step_and_recompute_costs(name, recomputes):
     result = run(quick=True, model_path=MODELS / name)
     json.dumps(result)
     assert result["step"]["median_ms"] > 0 and result["step"]["p99_ms"] >= result["step"]["median_ms"]
+    assert result["foot_pin_us"] > 0
     assert [k for k in result if k.startswith("recompute_")] == list(recomputes)
     for label in recomputes:
         assert result[label]["frames"] in (result["receptive_field_frames"], 1024)

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import onnxruntime as ort
 
+from realtime.dance.foot_pin import FootPin
 from realtime.dance.runtime import DEFAULT_MODEL, BeatPhase, DanceRuntime
 
 
@@ -29,14 +30,21 @@ def run(quick: bool = True, model_path: Path = DEFAULT_MODEL, temperature: float
     frames = 300 if quick else 3000
     mel = rng.normal(-3.0, 2.0, (frames, 80)).astype(np.float32)
     style = np.full(len(runtime.styles), 1.0 / len(runtime.styles), np.float32)
-    step_times = []
+    step_times, poses = [], []
     for k in range(frames):
         beat = BeatPhase(k % 12 == 0, (k % 12) / 12.0, 0.48)
         began = time.perf_counter()
-        runtime.step(mel[k], beat, style)
+        poses.append(runtime.step(mel[k], beat, style))
         step_times.append(time.perf_counter() - began)
+    pin = FootPin(runtime.skeleton)  # its share of the step, on the poses just danced
+    pin_times = []
+    for pose in poses:
+        began = time.perf_counter()
+        pin.process(pose)
+        pin_times.append(time.perf_counter() - began)
     result = {"model": model_path.name, "frames": frames,
               "step": _percentiles(step_times[10:]),
+              "foot_pin_us": round(float(np.median(pin_times)) * 1e6, 1),
               "receptive_field_frames": runtime.meta["receptive_field_frames"],
               "parameters": runtime.meta["parameters"]}
     window_path = model_path.with_name(model_path.stem + "_window.onnx")
