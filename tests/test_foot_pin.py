@@ -77,12 +77,12 @@ def test_lifted_or_fast_feet_are_left_alone_and_reset_forgets_the_pin(standing):
 
 def test_leg_bending_keeps_lengths_and_stops_at_full_reach():
     hip, knee, ankle = np.array([0.0, 0.9, 0.0]), np.array([0.0, 0.5, 0.05]), np.array([0.0, 0.1, 0.0])
-    new_knee, new_ankle = bend_leg(hip, knee, ankle, np.array([0.2, 0.15, 0.0]))
+    new_knee, new_ankle = map(np.array, bend_leg(hip, knee, ankle, np.array([0.2, 0.15, 0.0])))
     np.testing.assert_allclose(new_ankle, [0.2, 0.15, 0.0], atol=1e-9)
     assert abs(np.linalg.norm(new_knee - hip) - np.linalg.norm(knee - hip)) < 1e-9
     assert abs(np.linalg.norm(new_ankle - new_knee) - np.linalg.norm(ankle - knee)) < 1e-9
     assert new_knee[2] > 0  # bends the way the knee pointed
-    _, far = bend_leg(hip, knee, ankle, np.array([2.0, 0.9, 0.0]))  # out of reach
+    far = np.array(bend_leg(hip, knee, ankle, np.array([2.0, 0.9, 0.0]))[1])  # out of reach
     assert abs(np.linalg.norm(far - hip) - (np.linalg.norm(knee - hip) + np.linalg.norm(ankle - knee))) < 2e-3
 
 
