@@ -106,7 +106,7 @@ class FootPin:
             new_knee, new_ankle = bend_leg(hip, knee, ankle, target)
             if out is None:
                 out = positions.copy()
-            j_hip, j_knee, j_ankle, j_heel, j_toe = self._legs[foot]
+            _, j_knee, j_ankle, j_heel, j_toe = self._legs[foot]
             out[j_knee] = new_knee
             out[j_ankle] = new_ankle
             shift = (new_ankle[0] - ankle[0], new_ankle[1] - ankle[1], new_ankle[2] - ankle[2])
