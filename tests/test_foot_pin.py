@@ -90,3 +90,18 @@ def test_leg_bending_keeps_lengths_and_stops_at_full_reach():
 def test_bad_settings_are_refused(standing, settings):
     with pytest.raises(ValueError, match="foot pin needs"):
         FootPin(standing[0], **settings)
+
+
+def test_a_non_finite_pose_does_not_outlive_its_frame(standing):
+    """The runtime restarts on a non-finite model output, but a NaN reaching the pin must not stick."""
+    skeleton, pose = standing
+    pin = FootPin(skeleton)
+    for frame in glide(pose, 5, 0.005):
+        pin.process(frame)
+    assert pin.pins[0] is not None
+    for joint in (13, 11):  # the pinned ankle, then the hip
+        broken = pose.copy()
+        broken[joint] = np.nan
+        pin.process(broken)
+        after = glide(pose, 3, 0.005)
+        assert all(np.isfinite(pin.process(frame)).all() for frame in after)
