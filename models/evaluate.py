@@ -36,6 +36,7 @@ from realtime.dance import DEFAULT_MODEL, DanceModelError, DanceRuntime
 from realtime.pose import decode, rotation_y
 
 FPS = 25
+EVAL_DIR = Path(__file__).resolve().parents[1] / "docs" / "evaluation"  # beside the docs that quote them
 AUDIO_SUFFIXES = (".wav", ".flac", ".ogg", ".mp3")
 
 
@@ -317,8 +318,8 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--seeds", type=int, default=1,
                    help="dance every song with this many seeds (seed, seed+1, ...) and pool the clips")
-    p.add_argument("--out", default=None, help="JSON path (default: next to the first model, "
-                   "*_eval.json, or models/comparison_eval.json for several)")
+    p.add_argument("--out", default=None, help="JSON path (default: docs/evaluation/, beside the "
+                   "docs that quote it: <first model>_eval.json, or comparison_eval.json for several)")
     p.add_argument("--no-store", action="store_true", help="do not write metrics into the model JSON")
     args = p.parse_args(argv)
     if args.seeds < 1:
@@ -412,9 +413,10 @@ def main(argv=None) -> int:
         results["per_model"][candidate.label] = entry
     markdown.append(facts_table(facts))
     results["evaluation_wall_s"] = round(time.time() - began, 1)
-    default_out = (candidates[0].default_path.with_name(candidates[0].default_path.stem + "_eval.json")
-                   if len(candidates) == 1 else DEFAULT_MODEL.with_name("comparison_eval.json"))
+    default_out = EVAL_DIR / (candidates[0].default_path.stem + "_eval.json"
+                              if len(candidates) == 1 else "comparison_eval.json")
     out = Path(args.out) if args.out else default_out
+    out.parent.mkdir(parents=True, exist_ok=True)
     markdown.append(NOTES)
     out.write_text(json.dumps(results, indent=1))
     md_path = out.with_suffix(".md")

@@ -3,7 +3,7 @@
 `python -m models.export --run runs/cdhc --out models/cdhc.onnx` writes models/cdhc.onnx (one frame
 per call; every dilated layer's past frames and the latched anchor are explicit inputs/outputs) and
 models/cdhc.json (skeleton, link lengths, fps, mel parameters, styles, I/O names, provenance).
-models/cdhc.pt keeps the torch weights for the parity test.
+models/checkpoints/cdhc.pt keeps the torch weights for the parity test (outside the package data).
 `--window` also writes the whole-window graph the benchmark recomputes each frame for comparison.
 """
 
@@ -26,7 +26,7 @@ from realtime.pose import FEATURES, Skeleton, encode
 
 FORMAT = "choreo-dance-step-v1"
 BANK_PER_STYLE = 64
-# How the runtime draws a sampling model's noise (chosen on valid; see README "LSTM-MDN"): the
+# How the runtime draws a sampling model's noise (chosen on valid; see docs/dance.md): the
 # normal noise is AR(1) with this frame-to-frame correlation (each frame's marginal is still
 # N(0, 1)) and the Gumbel vector that picks the mixture component is kept with this probability
 # per frame. Independent draws every frame make the dance jitter (FID_k x50 at T = 0.5).
@@ -71,6 +71,12 @@ class WindowGraph(nn.Module):
     def forward(self, prev_pose, mel, beat, style, fired, anchor_valid, anchor):
         pred, _ = self.model(prev_pose, mel, beat, style, fired, anchor_valid, latched_anchor=anchor)
         return pred[:, -1]
+
+
+def checkpoint_path(onnx_path: Path) -> Path:
+    """Where an exported model's torch weights live: checkpoints/ beside it, so the installed
+    package data (the .onnx and .json) never carries PyTorch files."""
+    return onnx_path.parent / "checkpoints" / (onnx_path.stem + ".pt")
 
 
 def load_checkpoint(path: Path):
@@ -201,8 +207,9 @@ def main(argv=None) -> int:
             info["metrics"] = old.get("metrics", {})
     json_path.write_text(json.dumps(info, separators=(",", ":")))  # compact: it holds the bank
     # the torch weights travel with the ONNX so every shipped model can be parity-tested
-    torch.save({"model": model.state_dict(), "meta": meta, "epoch": meta["epochs_done"]},
-               out.with_suffix(".pt"))
+    weights = checkpoint_path(out)
+    weights.parent.mkdir(exist_ok=True)
+    torch.save({"model": model.state_dict(), "meta": meta, "epoch": meta["epochs_done"]}, weights)
     if args.window:
         export_window(model, out.with_name(out.stem + "_window.onnx"), args.window)
     print(f"wrote {out} ({out.stat().st_size / 1e6:.2f} MB) and {json_path}")

@@ -49,7 +49,7 @@ def test_streaming_fk_equals_whole_sequence(real):
 
 
 def test_torch_and_numpy_fk_agree(real):
-    torch = pytest.importorskip("torch")
+    torch = pytest.importorskip("torch", reason="PyTorch is not installed: it comes with the train extra (make train or make test)")
     skeleton, motion = real
     features = encode(motion[:20], skeleton)
     lengths = np.asarray(skeleton.lengths, np.float32)

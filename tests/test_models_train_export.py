@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from conftest import REPO, shared_path
 
-torch = pytest.importorskip("torch")
+torch = pytest.importorskip("torch", reason="PyTorch is not installed: it comes with the train extra (make train or make test)")
 
 from models import export, train  # noqa: E402
 from models.data import load_dances, style_vector  # noqa: E402
@@ -62,7 +62,7 @@ def test_export_step_graph_matches_torch_over_500_frames(tiny_run, valid_clip, t
     # every dilated layer's past / every LSTM layer's (h, c) is explicit state
     assert len(meta["state_shapes"]) == {"cdhc": 26, "lstm_mdn": 6}[meta["arch"]]
     assert set(meta["anchor_bank"]) == {"cha-cha", "waltz"}  # the styles it was trained on
-    model, _ = export.load_checkpoint(onnx_path.with_suffix(".pt"))
+    model, _ = export.load_checkpoint(export.checkpoint_path(onnx_path))
     d = valid_clip
     assert d.frames == 500
     for mode in ("bank", "generated"):
@@ -76,7 +76,7 @@ def shipped_models():
 
 @pytest.mark.parametrize("onnx_path", shipped_models(), ids=lambda p: p.name)
 def test_shipped_model_parity(onnx_path: Path, valid_clip):
-    weights = onnx_path.with_suffix(".pt")
+    weights = export.checkpoint_path(onnx_path)
     assert weights.is_file(), f"{onnx_path.name} ships without its torch weights {weights.name}"
     model, _ = export.load_checkpoint(weights)
     d = valid_clip
