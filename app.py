@@ -68,6 +68,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--fullscreen", action="store_true", help="start the window fullscreen (F toggles)")
     p.add_argument("--record", type=Path, default=None, metavar="FILE.mp4",
                    help="render the dance to a video (with the song, for file input)")
+    p.add_argument("--bvh", type=Path, default=None, metavar="FILE.bvh",
+                   help="write the dance as BVH motion capture (Blender, MotionBuilder, Unity), as the show runs")
     p.add_argument("--out", type=Path, default=None, metavar="DIR",
                    help="write poses.npy, beats.txt and report.json there, as the show runs")
     p.add_argument("--fast", action="store_true", help="file replay as fast as possible, not at real-time pace")
@@ -114,7 +116,7 @@ def load_config(path: Path, parser: argparse.ArgumentParser) -> dict:
         if dest not in known:
             raise UsageError(f"config file {path}: unknown setting {key!r}")
         action = known[dest]
-        if dest in ("model", "record", "out"):
+        if dest in ("model", "record", "out", "bvh"):
             value = Path(value)
         elif dest == "osc" and isinstance(value, str):
             value = [value]
@@ -143,6 +145,7 @@ class Show:
     feed: object | None
     control: object | None
     audio_path: Path | None
+    bvh: object | None = None
 
 
 def open_source(args: argparse.Namespace):
@@ -208,11 +211,17 @@ def build_show(args: argparse.Namespace) -> Show:
     if args.out is not None:
         recorder = ShowRecorder(args.out)
         sinks.append(RecorderSink(recorder))
+    bvh = None
+    if args.bvh is not None:
+        from realtime.bvh import BvhRig, BvhSink, BvhWriter
+
+        bvh = BvhSink(BvhWriter(args.bvh, BvhRig(runtime.skeleton.lengths), args.fps))
+        sinks.append(bvh)
     control = None
     if args.control_port:
         control = ControlListener(port=args.control_port, open_to_network=args.control_open)
     engine = Engine(source, runtime, fps=args.fps, style=args.style, control=control, sinks=sinks)
-    return Show(engine, source, label, stage, recorder, feed, control, audio_path)
+    return Show(engine, source, label, stage, recorder, feed, control, audio_path, bvh)
 
 
 def report(show: Show, args: argparse.Namespace, wall_s: float) -> dict:
@@ -279,6 +288,8 @@ def run_show(show: Show, args: argparse.Namespace) -> dict:
         show.engine.stop()
         flusher.join()
         show.source.close()
+        if show.bvh is not None:
+            show.bvh.close()
         if show.control is not None:
             show.control.close()
         for sig, handler in stop_signals.items():
@@ -357,6 +368,8 @@ def summary(result: dict, args: argparse.Namespace) -> str:
                          f"{target['refused']} refused (no listener there), {target['errors']} send errors")
     if args.record is not None:
         lines.append(f"  video: {args.record}")
+    if args.bvh is not None:
+        lines.append(f"  BVH: {args.bvh} ({result['frames']} frames, centimetres)")
     if args.out is not None:
         lines.append(f"  files: {args.out}/poses.npy, beats.txt, report.json")
     return "\n".join(lines)
