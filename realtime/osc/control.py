@@ -1,4 +1,4 @@
-"""ControlListener: OSC control input (style, energy, hold, reset, seed), validated and bounded.
+"""ControlListener: OSC control input (style, energy, hold, reset, seed, Link follow), validated and bounded.
 
 No thread: the engine calls `poll()` once per frame and gets the validated commands that arrived
 since. That keeps the cost on the engine's own schedule and bounded per frame whatever arrives:
@@ -27,13 +27,14 @@ _MAX_DATAGRAM = 4096
 _NUMERIC_TAGS = "ifdh"
 _SEED_MAX = 2**31 - 1
 
-CommandKind = Literal["style", "style_weight", "style_weights", "energy", "hold", "reset", "seed"]
+CommandKind = Literal["style", "style_weight", "style_weights", "energy", "hold", "reset", "seed", "link_follow"]
 
 
 @dataclass(frozen=True)
 class ControlCommand:
     """One validated command. `value` by kind: style → name; style_weight → (name, weight);
-    style_weights → 4 floats; energy → float; hold → bool; reset → None; seed → int."""
+    style_weights → 4 floats; energy → float; hold → bool; reset → None; seed → int;
+    link_follow → bool."""
 
     kind: CommandKind
     value: object = None
@@ -180,6 +181,9 @@ class ControlListener:
             seed = _number(message, 0, _SEED_MAX)
             ok = seed is not None and seed == int(seed)
             return self._valid(ok, "seed", int(seed) if ok else None)
+        if path == "link/follow":
+            follow = _switch(message)
+            return self._valid(follow is not None, "link_follow", follow)
         self.stats.unknown += 1
         return None
 
@@ -223,6 +227,7 @@ class ControlState:
     hold: bool = False
     seed: int = 0
     resets: int = 0           # number of reset commands seen; the engine resets when it changes
+    link_follow: bool = False  # dance to the Ableton Link session's beat (when Link is on)
     rejected: int = 0         # weight changes refused because all weights would be 0
 
     @property
@@ -253,6 +258,8 @@ class ControlState:
                 self.seed = int(command.value)
             elif command.kind == "reset":
                 self.resets += 1
+            elif command.kind == "link_follow":
+                self.link_follow = bool(command.value)
 
     def _set_weights(self, weights: dict[str, float]) -> None:
         if sum(weights.values()) <= 0:

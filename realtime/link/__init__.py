@@ -1,0 +1,164 @@
+"""Ableton Link: Choreo as a peer in the session that DJ software, Live, Resolume and TouchDesigner share.
+
+`LinkBeat` is the per-frame beat stage between the tracker's BeatClock and the dance runtime:
+
+- lead (`--link`): the dance keeps the tracker's beat, unchanged, and Choreo publishes what it
+  hears: the session tempo is set to the tracker's and the session's beat grid is moved onto the
+  beats Choreo hears (Link's `forceBeatAtTime`, the call Link provides for bridging an outside
+  clock), so every peer locks to the music.
+- follow (`--link-follow`, or `P/link/follow 1` over OSC): while the session has another peer, the
+  dance takes its beat phase and tempo from the session (a DJ's clock beats any audio tracker);
+  with no peer, or follow switched off, the tracker drives again. The tracker runs all along.
+
+Switching clocks glides: the beat position Choreo dances to stays continuous and the offset
+between the old clock's and the new clock's grid decays to a whole number of beats with a time
+constant of `GLIDE_S`. A tempo change glides too: the period the dance is given moves to the new
+one with the same time constant, while the beat grid itself is the session's at once (beats stay
+on the DJ's grid). A frame's Link time is the moment the engine makes it, which is when its OSC
+frame leaves; the measured offset against another peer is in docs/stage-sync.md.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from realtime.dance import BeatPhase
+
+GLIDE_S = 1.0            # time constant of a clock switch and of a tempo change
+TEMPO_TOLERANCE_BPM = 0.05  # lead: the session tempo is re-set when the tracker's differs by more
+PHASE_TOLERANCE = 0.02   # lead: the session grid is moved when it is off the heard beats by more (beats)
+QUANTUM = 4.0            # beats per bar, Link's quantum
+_SETTLED = 1e-3          # a grid offset this close to a whole beat counts as none
+
+
+class LinkError(RuntimeError):
+    """Ableton Link cannot be used (the binding is missing)."""
+
+
+def open_link(bpm: float):
+    """An enabled Link instance (LinkPython-extern), or a LinkError that says how to get it."""
+    try:
+        import link
+    except ImportError:
+        raise LinkError("Ableton Link needs the LinkPython-extern package: pip install LinkPython-extern") from None
+    session = link.Link(float(bpm))
+    session.enabled = True
+    return session
+
+
+@dataclass
+class LinkStats:
+    """What the report says about Link: which clock drove how many frames, what was published."""
+
+    link_frames: int = 0        # frames whose beat came from the session
+    tracker_frames: int = 0     # frames whose beat came from the tracker (settled or gliding)
+    switches: int = 0           # changes of the driving clock
+    peers_max: int = 0
+    tempo_sets: int = 0         # lead: session tempo set to the tracker's
+    grid_moves: int = 0         # lead: session beat grid moved onto the heard beats
+    session_bpm: float = 0.0    # the session's tempo at the last frame
+
+    @property
+    def driver(self) -> str:
+        """The clock that drove the show: tracker, link, or both (most frames first)."""
+        if self.link_frames and self.tracker_frames:
+            return "link+tracker" if self.link_frames >= self.tracker_frames else "tracker+link"
+        return "link" if self.link_frames else "tracker"
+
+
+class LinkBeat:
+    """Per video frame: the tracker's BeatPhase and tempo in, the BeatPhase to dance to out.
+
+    `session` is a Link instance (`open_link`); `clock_us` reads Link's clock (microseconds), the
+    time base of the whole session.
+    """
+
+    def __init__(self, session, follow: bool = False, quantum: float = QUANTUM) -> None:
+        self.session = session
+        self.follow = follow
+        self.quantum = quantum
+        self.stats = LinkStats()
+        self.reset()
+
+    def reset(self) -> None:
+        self.driver = "tracker"       # which clock drove the last frame
+        self._beats = 0               # tracker beats counted, for its continuous beat position
+        self._offset = 0.0            # output beat position minus the driving clock's
+        self._position: float | None = None  # output beat position of the last frame
+        self._period_s: float | None = None
+        self._last_us: int | None = None
+
+    def clock_us(self) -> int:
+        return int(self.session.clock().micros())
+
+    def process(self, tracker: BeatPhase, tracker_bpm: float) -> BeatPhase:
+        """The beat for the frame being made now; `tracker_bpm` 0 = the tracker has no tempo yet."""
+        now = self.clock_us()
+        dt = 0.0 if self._last_us is None else max(0.0, (now - self._last_us) * 1e-6)
+        self._last_us = now
+        state = self.session.captureAppSessionState()
+        peers = int(self.session.numPeers())
+        self.stats.peers_max = max(self.stats.peers_max, peers)
+        if tracker.fired:
+            self._beats += 1
+        tracker_position = self._beats + min(tracker.phase, 1.0 - 1e-6)
+        driver = "link" if self.follow and peers > 0 else "tracker"
+        if driver == "link":
+            target, period = float(state.beatAtTime(now, self.quantum)), 60.0 / float(state.tempo())
+        else:
+            target, period = tracker_position, tracker.period_s
+            if not self.follow and tracker_bpm > 0:
+                self._publish(state, tracker_bpm, tracker.phase, now)
+        self.stats.session_bpm = float(state.tempo())
+        if driver != self.driver and self._position is not None:
+            # A new clock: keep the beat position continuous, then glide onto the new grid.
+            predicted = self._position + dt / (self._period_s or period)
+            self._offset = predicted - target
+            self.stats.switches += 1
+        self.driver = driver
+        whole = round(self._offset)
+        self._offset = whole + (self._offset - whole) * math.exp(-dt / GLIDE_S)
+        if abs(self._offset - whole) < _SETTLED:
+            self._offset = float(whole)
+        if driver == "link":
+            self.stats.link_frames += 1
+        else:
+            self.stats.tracker_frames += 1
+        if driver == "tracker" and self._offset == whole:
+            # Settled on the tracker: its beat exactly, as without Link.
+            self._position, self._period_s = tracker_position + whole, tracker.period_s
+            return tracker
+        self._period_s = period if self._period_s is None else \
+            period + (self._period_s - period) * math.exp(-dt / GLIDE_S)
+        position = target + self._offset
+        fired = self._position is not None and math.floor(position) > math.floor(self._position)
+        self._position = position
+        return BeatPhase(fired, position - math.floor(position), self._period_s)
+
+    def _publish(self, state, bpm: float, phase: float, now: int) -> None:
+        """Lead: move the session's tempo and beat grid onto what the tracker hears."""
+        changed = False
+        if abs(float(state.tempo()) - bpm) > TEMPO_TOLERANCE_BPM:
+            state.setTempo(float(bpm), now)
+            self.stats.tempo_sets += 1
+            changed = True
+        beat = float(state.beatAtTime(now, self.quantum))
+        error = (beat - phase + 0.5) % 1.0 - 0.5  # session grid minus heard grid, in beats
+        if abs(error) > PHASE_TOLERANCE:
+            state.forceBeatAtTime(beat - error, now, self.quantum)
+            self.stats.grid_moves += 1
+            changed = True
+        if changed:
+            self.session.commitAppSessionState(state)
+
+    def report(self) -> dict:
+        stats = self.stats
+        return {"follow": self.follow, "drove": stats.driver, "link_frames": stats.link_frames,
+                "tracker_frames": stats.tracker_frames, "switches": stats.switches,
+                "peers_max": stats.peers_max, "session_bpm": round(stats.session_bpm, 2),
+                "tempo_sets": stats.tempo_sets, "grid_moves": stats.grid_moves}
+
+    def close(self) -> None:
+        """Leave the session (peers see Choreo go at once, not after Link's timeout)."""
+        self.session.enabled = False
