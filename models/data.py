@@ -10,6 +10,7 @@ from __future__ import annotations
 import csv
 import hashlib
 import os
+import subprocess
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -143,3 +144,23 @@ def fit_skeleton(root: Path, dances: list[Dance]) -> Skeleton:
     """The dataset skeleton with link lengths fixed to the mean over the given (training) dances."""
     skeleton = load_skeleton(root / "skeleton.json")
     return skeleton.with_lengths(mean_link_lengths([d.positions for d in dances], skeleton))
+
+
+def normalisation(dances: list[Dance]):
+    """Pose and mel mean/std over the given (training) dances: the models' input scaling."""
+    feats = np.concatenate([d.features for d in dances])
+    mels = np.concatenate([d.mel for d in dances])
+    std = feats.std(0) + 1e-3
+    return feats.mean(0), std, mels.mean(0), mels.std(0) + 1e-3
+
+
+def git_revision() -> str:
+    """HEAD, with -dirty when models/ or realtime/ have uncommitted changes (for provenance)."""
+    try:
+        rev = subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO, capture_output=True, text=True,
+                             check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--", "models", "realtime"], cwd=REPO,
+                               capture_output=True, text=True).stdout.strip()
+        return rev + ("-dirty" if dirty else "")
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"

@@ -23,10 +23,12 @@ def rollout_parity(model, onnx_path: Path, mel: np.ndarray, beat: np.ndarray,
                    fired: np.ndarray, style: np.ndarray, anchor_mode: str = "bank") -> float:
     """Max |ONNX - torch| over all pose features or mixture parameters (and latched anchors) of
     len(mel) frames."""
-    runtime = DanceRuntime(onnx_path, anchor_mode=anchor_mode, stall_guard=False)  # the graph alone
+    runtime = DanceRuntime(onnx_path, anchor_mode=anchor_mode, stall_guard=False,
+                           motion="generated")  # the graph alone
     fed, produced, anchors, valid = [], [], [], []
     for k in range(len(mel)):
-        fed_pose = runtime._prev if runtime._prev is not None else runtime._seed_pose(style)
+        planner = runtime.planner
+        fed_pose = planner._prev if planner._prev is not None else planner.seed_pose(style)
         fed.append(fed_pose[0].copy())
         runtime.step(mel[k], BeatPhase(bool(fired[k]), float(beat[k, 2]), float(beat[k, 3])), style)
         produced.append(runtime.features.copy() if runtime.mixture is None else runtime.mixture[0].copy())

@@ -11,7 +11,6 @@ import argparse
 import json
 import math
 import shlex
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -21,22 +20,11 @@ import torch
 from tqdm import tqdm
 
 from models.cdhc import CDHCConfig, CDHCDancer, anchor_valid_mask
-from models.data import (REPO, STYLES, DataMissing, Dance, data_hash, fit_skeleton, load_dances,
-                         resolve_data_dir, style_vector)
+from models.data import (STYLES, DataMissing, Dance, data_hash, fit_skeleton, git_revision,
+                         load_dances, normalisation, resolve_data_dir, style_vector)
 from models.lstm_mdn import LSTMMDNConfig, LSTMMDNDancer
 
 ARCHS = {"cdhc": (CDHCConfig, CDHCDancer), "lstm_mdn": (LSTMMDNConfig, LSTMMDNDancer)}
-
-
-def git_revision() -> str:
-    try:
-        rev = subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO, capture_output=True, text=True,
-                             check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--", "models", "realtime"], cwd=REPO,
-                               capture_output=True, text=True).stdout.strip()
-        return rev + ("-dirty" if dirty else "")
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
 
 
 def dance_arrays(dance: Dance) -> dict[str, np.ndarray]:
@@ -108,13 +96,6 @@ def run_batch(model, batch: dict, args, ss_prob: float, train: bool) -> dict:
         else parts["anchor"]
     parts["loss"] = loss + parts["anchor"]
     return parts
-
-
-def normalisation(dances: list[Dance]):
-    feats = np.concatenate([d.features for d in dances])
-    mels = np.concatenate([d.mel for d in dances])
-    std = feats.std(0) + 1e-3
-    return feats.mean(0), std, mels.mean(0), mels.std(0) + 1e-3
 
 
 def build_model(args, train_dances, skeleton):

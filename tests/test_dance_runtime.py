@@ -79,7 +79,7 @@ def test_a_live_style_switch_glides_without_a_jump():
 
 
 def test_anchors_change_the_dance_only_after_a_beat():
-    runs = {mode: dance(DanceRuntime(anchor_mode=mode), 60, "tango", fire_every=24, first_beat=10)
+    runs = {mode: dance(DanceRuntime(anchor_mode=mode, motion="generated"), 60, "tango", fire_every=24, first_beat=10)
             for mode in ("bank", "generated", "off")}
     for mode in ("bank", "generated"):
         assert np.array_equal(runs[mode][:10], runs["off"][:10])  # no anchor before the first beat
@@ -88,7 +88,7 @@ def test_anchors_change_the_dance_only_after_a_beat():
 
 
 def test_bank_anchors_are_real_key_poses_of_the_chosen_style():
-    runtime = DanceRuntime()
+    runtime = DanceRuntime(motion="generated")
     dance(runtime, 30, "rumba", fire_every=12, first_beat=5)
     anchor, valid = runtime.anchor_in_force
     assert valid == 1.0
@@ -203,12 +203,12 @@ def test_mdn_noise_is_smooth_over_frames_and_iid_on_request():
     path = REPO / "models" / "lstm_mdn.onnx"
     lag1 = {}
     for smooth in (True, False):
-        runtime = DanceRuntime(path, smooth=smooth)
+        runtime = DanceRuntime(path, smooth=smooth, motion="generated")
         noise, gumbel = [], []
         for k in range(300):
             runtime.step(np.zeros(80, np.float32), BeatPhase(k % 12 == 0, (k % 12) / 12, 0.48), "rumba")
-            noise.append(runtime._noise[0].copy())
-            gumbel.append(runtime._gumbel[0].copy())
+            noise.append(runtime.planner._noise[0].copy())
+            gumbel.append(runtime.planner._gumbel[0].copy())
         n = np.asarray(noise)
         lag1[smooth] = float(np.mean([np.corrcoef(n[:-1, i], n[1:, i])[0, 1] for i in range(n.shape[1])]))
         held = np.mean([np.array_equal(a, b) for a, b in zip(gumbel[:-1], gumbel[1:])])
@@ -228,18 +228,18 @@ def test_stall_guard_restarts_a_stalled_recurrent_state(tmp_path):
     for min_speed, expected in ((1e6, 5), (0.0, 0)):
         meta["stall_guard"] = {"frames": 10, "min_speed": min_speed}
         target.with_suffix(".json").write_text(json.dumps(meta))
-        runtime = DanceRuntime(target)
+        runtime = DanceRuntime(target, motion="generated")
         kicks_at = []
         for k in range(101):
             runtime.step(np.zeros(80, np.float32), BeatPhase(k % 12 == 0, (k % 12) / 12, 0.48), "tango")
             if runtime.kicks > len(kicks_at):
                 kicks_at.append(k)
-                assert all(not s.any() for s in runtime._states)
+                assert all(not s.any() for s in runtime.planner._states)
         assert len(kicks_at) == expected and runtime.kicks == expected
         assert np.all(np.diff(kicks_at) == 20)
     meta["stall_guard"] = {"frames": 10, "min_speed": 1e6}
     target.with_suffix(".json").write_text(json.dumps(meta))
-    unguarded = DanceRuntime(target, stall_guard=False)
+    unguarded = DanceRuntime(target, stall_guard=False, motion="generated")
     for k in range(50):
         unguarded.step(np.zeros(80, np.float32), BeatPhase(False, 0.5, 0.48), "tango")
     assert unguarded.kicks == 0
@@ -257,7 +257,7 @@ def test_bad_sampling_or_guard_settings_are_one_line_errors(tmp_path):
         meta = dict(good, **{key: bad})
         target.with_suffix(".json").write_text(json.dumps(meta))
         with pytest.raises(DanceModelError, match=key):
-            DanceRuntime(target)
+            DanceRuntime(target, motion="generated")
 
 
 def test_output_smoothing_cuts_jitter_keeps_bones_and_feeds_back_the_raw_pose():
@@ -267,7 +267,8 @@ def test_output_smoothing_cuts_jitter_keeps_bones_and_feeds_back_the_raw_pose():
     assert meta["output_smoothing"]["min_cutoff_hz"] > 0
     runs = {}
     for smoothing in (True, False):
-        runtime = DanceRuntime(DEFAULT_MODEL, output_smoothing=smoothing, beat_accent=False)
+        runtime = DanceRuntime(DEFAULT_MODEL, output_smoothing=smoothing, beat_accent=False,
+                               motion="generated")
         poses = dance(runtime, 300, "rumba")
         runs[smoothing] = (poses, runtime.features.copy())
     (smooth, smooth_features), (raw, raw_features) = runs[True], runs[False]
@@ -286,7 +287,7 @@ def test_beat_accent_puts_the_slow_moments_on_the_beats_and_feeds_back_the_model
     assert meta["beat_accent"]["depth"] > 0
     runs = {}
     for accent in ({"depth": 0.5}, False):
-        runtime = DanceRuntime(DEFAULT_MODEL, beat_accent=accent)
+        runtime = DanceRuntime(DEFAULT_MODEL, beat_accent=accent, motion="generated")
         poses = dance(runtime, 600, "cha-cha", fire_every=12)
         runs[bool(accent)] = (poses, runtime.features.copy())
         assert runtime.beat_accent == (accent or None)
@@ -309,7 +310,7 @@ def test_foot_pin_plants_a_foot_keeps_bones_and_feeds_back_the_model_pose():
     assert meta["foot_pin"]["max_stretch"] > 0
     runs = {}
     for pin in (True, False):
-        runtime = DanceRuntime(DEFAULT_MODEL, foot_pin=pin)
+        runtime = DanceRuntime(DEFAULT_MODEL, foot_pin=pin, motion="generated")
         runs[pin] = (dance(runtime, 600, "tango"), runtime.features.copy())
         assert runtime.foot_pin == (meta["foot_pin"] if pin else None)
     (pinned, pinned_features), (free, free_features) = runs[True], runs[False]

@@ -104,7 +104,8 @@ def test_mdn_sampling_is_seeded_and_temperature_zero_is_the_mode(tiny_run, tmp_p
     mel = np.random.default_rng(0).normal(-3, 2, (60, 80)).astype(np.float32)
 
     def dance(seed, temperature):
-        runtime = DanceRuntime(onnx_path, anchor_mode="generated", seed=seed, temperature=temperature)
+        runtime = DanceRuntime(onnx_path, anchor_mode="generated", seed=seed, temperature=temperature,
+                               motion="generated")
         return np.stack([runtime.step(m, BeatPhase(k % 12 == 0, (k % 12) / 12, 0.48), "waltz")
                          for k, m in enumerate(mel)])
 
@@ -112,4 +113,4 @@ def test_mdn_sampling_is_seeded_and_temperature_zero_is_the_mode(tiny_run, tmp_p
     assert not np.allclose(dance(0, 1.0), dance(4, 1.0))       # seeds 0 and 4: same seed pose
     assert np.allclose(dance(0, 0.0), dance(4, 0.0), atol=1e-6)  # no noise at temperature 0
     with pytest.raises(ValueError, match="temperature"):
-        DanceRuntime(onnx_path, temperature=3.0)
+        DanceRuntime(onnx_path, temperature=3.0, motion="generated")

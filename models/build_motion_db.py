@@ -1,0 +1,116 @@
+"""Build the motion database from the train split: `python -m models.build_motion_db [--out PATH]`.
+
+Deterministic (same data, same code -> the same arrays). Valid and test dances are never read, so the
+evaluation against valid real dances stays fair. See realtime/dance/motion_db.py for what is stored.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from models.data import (FPS, STYLES, DataMissing, data_hash, fit_skeleton, git_revision, load_dances,
+                         normalisation, resolve_data_dir)
+from realtime.dance.motion_db import (DEFAULT_DATABASE, FEATURE_DIMS, MATCH_FEATURES, MotionDatabase,
+                                      MusicSummary, body_joints, foot_contacts, future_trajectory,
+                                      match_vector)
+from realtime.pose import heading
+
+
+def build(root: Path) -> MotionDatabase:
+    train = load_dances(root, "train")
+    skeleton = fit_skeleton(root, train)
+    pose_mean, pose_std, _, _ = normalisation(train)
+    features, contacts, trajectory, dance_of_frame = [], [], [], []
+    beats: dict[str, list] = {k: [] for k in ("frame", "dance", "style", "period", "match", "music",
+                                               "speed", "next_pose", "has_next")}
+    offset = 0
+    for index, dance in enumerate(train):
+        frames = dance.frames
+        features.append(dance.features)
+        contacts.append(foot_contacts(dance.positions))
+        trajectory.append(future_trajectory(dance.positions.astype(np.float64),
+                                            heading(dance.positions.astype(np.float64), skeleton)))
+        dance_of_frame.append(np.full(frames, index))
+        summary = MusicSummary(dance.mel.shape[1])
+        music = np.stack([summary.process(frame) for frame in dance.mel])
+        body = body_joints(dance.features, skeleton)
+        limb = np.zeros(frames)
+        limb[1:] = np.linalg.norm(body[1:, 1:] - body[:-1, 1:], axis=-1).mean(-1) * FPS
+        positions = dance.beats * FPS
+        positions = positions[(positions >= 1) & (positions <= frames - 2)]
+        for k, position in enumerate(positions):
+            at = int(round(position))
+            nxt = positions[k + 1] if k + 1 < len(positions) else None
+            beats["frame"].append(offset + position)
+            beats["dance"].append(index)
+            beats["style"].append(STYLES.index(dance.style))
+            beats["period"].append(((nxt - position) if nxt is not None else
+                                    (position - positions[k - 1])) / FPS)
+            beats["match"].append(match_vector(dance.features[at], dance.features[at - 1], skeleton))
+            beats["music"].append(music[at])
+            end = int(round(nxt)) if nxt is not None else at + 1
+            beats["speed"].append(limb[at:end + 1].mean())
+            beats["next_pose"].append(dance.features[int(round(nxt)) if nxt is not None else at])
+            beats["has_next"].append(nxt is not None)
+        offset += frames
+    style = np.asarray(beats["style"])
+    speed = np.asarray(beats["speed"])
+    energy = np.zeros_like(speed)
+    for s in np.unique(style):  # liveliness relative to the style's own clips
+        energy[style == s] = (speed[style == s] - speed[style == s].mean()) / speed[style == s].std()
+    match = np.asarray(beats["match"], np.float32)
+    scale, start = np.zeros(match.shape[1], np.float32), 0
+    for name in MATCH_FEATURES:  # each group scaled by its mean spread, orangeduck-style
+        width = FEATURE_DIMS[name]
+        scale[start:start + width] = match[:, start:start + width].std(0).mean() + 1e-6
+        start += width
+    music = np.asarray(beats["music"], np.float32)
+    meta = {"styles": list(STYLES), "fps": FPS, "dance_ids": [d.id for d in train],
+            "dance_styles": [d.style for d in train],
+            "frames": int(offset), "beats": int(len(style)),
+            "link_lengths": [float(x) for x in skeleton.lengths],
+            "match_features": {name: FEATURE_DIMS[name] for name in MATCH_FEATURES},
+            "music_summary": {"groups": MusicSummary.GROUPS, "frames": MusicSummary.FRAMES},
+            "data_hash": data_hash(root), "git_revision": git_revision(),
+            "build_command": "python -m models.build_motion_db " + " ".join(
+                shlex.quote(a) for a in sys.argv[1:])}
+    return MotionDatabase(
+        meta=meta, features=np.concatenate(features).astype(np.float32),
+        contacts=np.concatenate(contacts), trajectory=np.concatenate(trajectory).astype(np.float32),
+        dance_of_frame=np.concatenate(dance_of_frame).astype(np.int16),
+        beat_frame=np.asarray(beats["frame"], np.float64), beat_dance=np.asarray(beats["dance"], np.int16),
+        beat_style=style.astype(np.int8), beat_period=np.asarray(beats["period"], np.float32),
+        beat_match=match, beat_music=music, beat_energy=energy.astype(np.float32),
+        beat_next_pose=np.asarray(beats["next_pose"], np.float32),
+        has_next=np.asarray(beats["has_next"], bool),
+        pose_mean=pose_mean.astype(np.float32), pose_std=pose_std.astype(np.float32),
+        match_scale=scale, music_mean=music.mean(0), music_std=music.std(0) + 1e-3)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--data", default=None, help="the tang2018 folder (default ../shared/data/tang2018)")
+    p.add_argument("--out", default=str(DEFAULT_DATABASE))
+    args = p.parse_args(argv)
+    began = time.time()
+    try:
+        db = build(resolve_data_dir(args.data))
+    except (DataMissing, OSError, ValueError) as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    out = Path(args.out)
+    db.meta["build_seconds"] = round(time.time() - began, 1)
+    db.save(out)
+    print(f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB): {db.meta['frames']} frames, "
+          f"{db.meta['beats']} beats from {len(db.dance_ids)} train dances in {db.meta['build_seconds']} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,243 @@
+"""The motion matcher: plays captured dance, one beat-long clip at a time, chosen live.
+
+A clip is the stretch of a training dance from one of its beats to the next. The matcher plays it
+time-warped so that its beats land on the live tracker's beats: its cursor advances in beat units
+with the tracker's phase (a clip plays at 1/TEMPO_RANGE..TEMPO_RANGE of its captured speed, a
+metrical level of 1/2, 1 or 2 clip beats per live beat chosen per clip), and catches up with phase
+corrections at up to CATCH_UP x the nominal rate instead of jumping. When a clip ends (and at once
+when a control changes) the next one is chosen by a cost whose terms are in `MatchWeights`:
+
+- continuity: the pose and velocity now against the candidate's start (feet, hands, root motion);
+- planner: the network's proposed pose for the next beat against where the candidate goes;
+- style: the style weights (a candidate of a style with weight 0 pays the whole term);
+- music: what the music has sounded like lately against what was heard at the candidate;
+- tempo: how far the clip must be warped;
+- energy: the energy control prefers livelier (> 1) or calmer (< 1) clips;
+- jitter: a seeded tie-breaker, so seeds dance differently.
+
+The natural continuation of the clip playing is a candidate like any other (it usually wins on
+continuity). Variety: a clip played within REUSE_WINDOW_S is not chosen again, and after
+MAX_VERBATIM_S of one training dance played straight the continuation (and its verbatim copies in
+other dances: the data reuse motion across dances) is barred. A switch is seamless by
+inertialization (realtime/dance/inertialize.py).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+from realtime.dance.inertialize import InertialOffset
+from realtime.dance.motion_db import (FEATURE_DIMS, FEATURE_WEIGHTS, MATCH_FEATURES, MotionDatabase,
+                                      match_vector)
+from realtime.pose import FEATURES, TURN, VELOCITY, Skeleton
+
+POSE_DIMS = FEATURES - 3      # link directions + height: what the planner's proposal is compared on
+TEMPO_RANGE = 1.35            # a clip plays at 0.74..1.35 x its captured speed
+LEVELS = (0.5, 1.0, 2.0)      # clip beats per live beat
+CATCH_UP = 2.5                # the cursor moves at most this x (and at least 1/2 x) the nominal rate
+REUSE_WINDOW_S = 60.0
+MAX_VERBATIM_S = 8.0
+DUPLICATE_Z = 0.1             # beat poses this close (mean |z|) are the same captured motion
+
+
+@dataclass(frozen=True)
+class MatchWeights:
+    """The weight of each cost term (ablations set one to 0)."""
+
+    continuity: float = 1.0
+    planner: float = 1.0
+    style: float = 10.0
+    music: float = 0.2
+    tempo: float = 2.0
+    energy: float = 0.5
+    jitter: float = 0.1
+
+    def without(self, *names: str) -> "MatchWeights":
+        known = {f.name for f in fields(self)}
+        unknown = set(names) - known
+        if unknown:
+            raise ValueError(f"unknown cost term {sorted(unknown)[0]!r} (known: {', '.join(sorted(known))})")
+        return MatchWeights(**{f.name: 0.0 if f.name in names else getattr(self, f.name)
+                               for f in fields(self)})
+
+
+class MotionMatcher:
+    """`process` once per video frame -> the pose features [64] to show (see the module doc)."""
+
+    def __init__(self, db: MotionDatabase, skeleton: Skeleton, fps: int,
+                 weights: MatchWeights = MatchWeights(), seed: int = 0,
+                 halflife_s: float = 0.15) -> None:
+        self.db, self.skeleton, self.fps, self.weights = db, skeleton, fps, weights
+        scale = db.match_scale.astype(np.float64)
+        group = np.concatenate([np.full(FEATURE_DIMS[n], FEATURE_WEIGHTS[n]) for n in MATCH_FEATURES])
+        self._match_w = group / scale ** 2
+        self._match = db.beat_match.astype(np.float64)
+        self._music = (db.beat_music - db.music_mean) / db.music_std
+        self._next_z = ((db.beat_next_pose - db.pose_mean) / db.pose_std)[:, :POSE_DIMS]
+        self._log_period = np.log(np.maximum(db.beat_period, 1e-3)).astype(np.float64)
+        self._frames = db.beat_frame
+        self._end = np.append(db.beat_frame[1:], db.beat_frame[-1])  # next beat (valid where has_next)
+        self._dance_end = np.zeros(len(db.dance_ids), np.int64)      # last frame of each dance
+        np.maximum.at(self._dance_end, db.dance_of_frame.astype(np.int64), np.arange(len(db.features)))
+        self._offset = InertialOffset(FEATURES, fps, halflife_s)
+        self.seed = seed
+        self.reset()
+
+    def reset(self, seed: int | None = None) -> None:
+        if seed is not None:
+            self.seed = seed
+        self._rng = np.random.default_rng((self.seed, 7))
+        self._offset.reset()
+        self._last_used = np.full(len(self._frames), -np.inf)
+        self.clip: int | None = None        # the beat index whose clip plays
+        self._level = 1.0
+        self._u = 0.0                         # position in the clip, 0..1 (clip beats)
+        self._live = self._cursor = 0.0       # live beats heard / followed, cumulative
+        self._phase: float | None = None
+        self._run_frames = 0                  # frames of one training dance played straight
+        self._out: np.ndarray | None = None
+        self._out_before: np.ndarray | None = None
+        self._decided_style: np.ndarray | None = None
+        self._decided_energy = 1.0
+        self.frame = 0
+        self.switches = 0
+        self.source = (-1, -1.0)              # (dance index, db frame) shown this frame
+
+    # -- playback ---------------------------------------------------------------------------------
+    def _at(self, x: float) -> np.ndarray:
+        i = int(x)
+        t = x - i
+        f = self.db.features
+        return f[i] if t < 1e-6 else (1.0 - t) * f[i] + t * f[i + 1]
+
+    def _position(self, clip: int, u: float) -> float:
+        return self._frames[clip] + u * (self._end[clip] - self._frames[clip])
+
+    def _shown(self, x: float, advance: float) -> np.ndarray:
+        """Features at db frame x, root motion scaled to `advance` db frames this output frame."""
+        f = self._at(x).astype(np.float64)
+        f[VELOCITY] *= advance
+        f[TURN] *= advance
+        return f
+
+    # -- choosing ---------------------------------------------------------------------------------
+    def costs(self, style: np.ndarray, energy: float, music: np.ndarray | None,
+              proposal: np.ndarray | None, period_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """Cost of every clip (inf = not allowed) and the metrical level each would play at."""
+        w = self.weights
+        wanted = -(self._log_period - math.log(period_s))          # log of clip beats per live beat
+        levels = np.log(LEVELS)
+        level = levels[np.abs(wanted[:, None] - levels[None]).argmin(1)]
+        warp = np.abs(wanted - level)                                # |log playback speed|
+        cost = w.tempo * warp
+        style = np.asarray(style, np.float64)
+        cost += w.style * (1.0 - style[self.db.beat_style] / max(style.max(), 1e-9))
+        if w.continuity and self._out is not None:
+            now = match_vector(self._out, self._out_before, self.skeleton)
+            cost += w.continuity * (((self._match - now) ** 2) * self._match_w).sum(1) / len(now)
+        if w.planner and proposal is not None:
+            cost += w.planner * np.abs(self._next_z - proposal[:POSE_DIMS]).mean(1)
+        if w.music and music is not None:
+            heard = (music - self.db.music_mean) / self.db.music_std
+            cost += w.music * ((self._music - heard) ** 2).mean(1)
+        if w.energy and energy != 1.0:
+            cost -= w.energy * (energy - 1.0) * self.db.beat_energy
+        if w.jitter:
+            cost += w.jitter * self._rng.random(len(cost))
+        allowed = self.db.has_next & (warp <= math.log(TEMPO_RANGE))
+        recent = self._last_used > self.frame - REUSE_WINDOW_S * self.fps
+        if (allowed & ~recent).any():
+            allowed &= ~recent
+        if not allowed.any():
+            allowed = self.db.has_next.copy()
+        return np.where(allowed, cost, np.inf), np.exp(level)
+
+    def _continuation(self) -> int | None:
+        nxt = None if self.clip is None else self.clip + 1
+        return nxt if nxt is not None and self.db.has_next[self.clip] and \
+            self.db.beat_dance[nxt] == self.db.beat_dance[self.clip] else None
+
+    def _choose(self, style, energy, music, proposal, period_s) -> tuple[int, float]:
+        cost, levels = self.costs(style, energy, music, proposal, period_s)
+        natural = self._continuation()
+        if natural is not None and self._run_frames >= (MAX_VERBATIM_S - 2 * period_s) * self.fps:
+            # enough of this dance straight: bar the continuation, its neighbourhood, its copies
+            x = self._frames[natural]
+            same = (self.db.beat_dance == self.db.beat_dance[natural]) & \
+                (np.abs(self._frames - x) < MAX_VERBATIM_S * self.fps)
+            copies = np.abs(self._next_z - self._next_z[natural]).mean(1) < DUPLICATE_Z
+            barred = np.where(same | copies, np.inf, cost)
+            if np.isfinite(barred).any():
+                cost = barred
+        pick = int(np.argmin(cost))
+        return pick, float(levels[pick])
+
+    def _enter(self, clip: int, level: float, u: float, advance: float) -> None:
+        """Switch to `clip` at position u (the old clip's motion continues into the offset)."""
+        natural = clip == self._continuation()
+        if self._out is not None and not natural:
+            old_x = self._position(self.clip, min(self._u, 1.0))
+            old_next = min(old_x + advance, float(self._dance_end[self.db.beat_dance[self.clip]] - 1))
+            new_x = self._position(clip, u)
+            new_next = min(new_x + advance, float(self._dance_end[self.db.beat_dance[clip]] - 1))
+            old, new = self._shown(old_next, advance), self._shown(new_x, advance)
+            self._offset.switch(old, new, old - self._shown(old_x, advance),
+                                self._shown(new_next, advance) - new)
+            self.switches += 1
+        duplicate = self.clip is not None and not natural and \
+            np.abs(self._next_z[clip] - self._next_z[self._continuation() or self.clip]).mean() < DUPLICATE_Z
+        if not (natural or duplicate):
+            self._run_frames = 0
+        self.clip, self._level, self._u = clip, level, u
+        self._last_used[clip] = self.frame
+
+    def process(self, fired: bool, phase: float, period_s: float, style: np.ndarray,
+                energy: float = 1.0, music: np.ndarray | None = None,
+                proposal: np.ndarray | None = None) -> np.ndarray:
+        """One video frame: the live beat (fired, phase 0..1, period), the style weights, the energy
+        control, the MusicSummary of the music heard and the planner's proposal for the next beat
+        (normalised pose, or None) -> features [64] of the pose to show."""
+        period_s = min(max(period_s, 0.2), 2.0)
+        if self._phase is None:  # first frame: start a clip at the live phase
+            self._phase = phase
+            clip, level = self._choose(style, energy, music, proposal, period_s)
+            self._enter(clip, level, (phase * level) % 1.0, 1.0)
+            self._decided_style, self._decided_energy = np.array(style, np.float64), energy
+        else:
+            self._live += phase - self._phase + (1.0 if fired else 0.0)
+            self._phase = phase
+            nominal = 1.0 / (period_s * self.fps)
+            step = min(max(self._live - self._cursor, 0.5 * nominal), CATCH_UP * nominal)
+            self._cursor += step
+            clip_frames = self._end[self.clip] - self._frames[self.clip]
+            advance = step * self._level * clip_frames
+            u = self._u + step * self._level
+            changed = np.abs(np.asarray(style) - self._decided_style).sum() > 0.2 or \
+                abs(energy - self._decided_energy) > 0.1
+            if u >= 1.0 or changed:
+                self._u = min(u, 1.0)
+                clip, level = self._choose(style, energy, music, proposal, period_s)
+                self._enter(clip, level, (u - 1.0) * level / self._level if u >= 1.0 else
+                            u, advance)
+                self._decided_style, self._decided_energy = np.array(style, np.float64), energy
+            else:
+                self._u = u
+        x = self._position(self.clip, min(self._u, 1.0))
+        advance = 1.0 if self._out is None else \
+            self._level * (self._end[self.clip] - self._frames[self.clip]) / (period_s * self.fps)
+        out = self._offset.process(self._shown(x, advance))
+        self._out_before = out if self._out is None else self._out
+        self._out = out
+        self._run_frames += 1
+        self.frame += 1
+        self.source = (int(self.db.beat_dance[self.clip]), x)
+        return out.astype(np.float32)
+
+    @property
+    def next_beat_pose(self) -> np.ndarray:
+        """The normalised pose the playing clip reaches at its next beat (the planner's anchor)."""
+        return ((self.db.beat_next_pose[self.clip] - self.db.pose_mean) / self.db.pose_std) \
+            if self.clip is not None else np.zeros(FEATURES, np.float32)
