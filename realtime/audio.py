@@ -11,11 +11,12 @@ import json
 import os
 import subprocess
 import sys
+import tempfile
 import time
 from dataclasses import dataclass, field
 from multiprocessing import shared_memory
 from pathlib import Path
-from typing import BinaryIO
+from typing import BinaryIO, Protocol, runtime_checkable
 
 import numpy as np
 import soundfile as sf
@@ -81,13 +82,151 @@ class InputHealth:
         return {k: v for k, v in self.__dict__.items() if not k.isupper()}
 
 
+class AudioReadError(AudioInputError):
+    """The audio stopped decoding part-way (a damaged or truncated file)."""
+
+
+@runtime_checkable
+class SampleStream(Protocol):
+    """Where a FileSource's samples come from: a file's decoder or a synthesiser (the demo groove)."""
+
+    name: str
+    sample_rate: int
+    frames: int  # the length it announces (a header's count: the decode may end short of it)
+
+    def read(self, count: int) -> np.ndarray:
+        """The next `count` mono float32 samples, fewer at the end; raises AudioReadError."""
+
+    def close(self) -> None: ...
+
+
+class _SoundfileStream:
+    """wav, flac, ogg (and anything else libsndfile reads, mp3 aside) through libsndfile."""
+
+    def __init__(self, file: sf.SoundFile, name: str, announced: int | None) -> None:
+        self._file = file
+        self.name = name
+        self.sample_rate = int(file.samplerate)
+        self.channels = int(file.channels)
+        self.frames = int(file.frames) if announced is None else announced
+
+    def read(self, count: int) -> np.ndarray:
+        try:
+            data = self._file.read(count, dtype="float32", always_2d=True)
+        except (sf.LibsndfileError, RuntimeError) as err:
+            raise AudioReadError(str(err) or "read error") from None
+        return np.ascontiguousarray(data[:, 0]) if self.channels == 1 else data.mean(axis=1, dtype=np.float32)
+
+    def close(self) -> None:
+        self._file.close()
+
+
+class _FfmpegStream:
+    """mp3 through an ffmpeg process, streamed. libsndfile 1.2.2 decodes some VBR mp3s wrongly when
+    read in chunks (a whole-file read is right, but holds the whole song: 387 MB for 10 minutes);
+    ffmpeg's decode agrees with that whole-file read to within 6e-6 (tests/test_audio_file.py)."""
+
+    def __init__(self, path: Path, sample_rate: int, channels: int, frames: int) -> None:
+        import imageio_ffmpeg
+
+        self.name = str(path)
+        self.sample_rate, self.channels, self.frames = sample_rate, channels, frames
+        self._errors = tempfile.TemporaryFile()  # a file, not a pipe: ffmpeg never blocks on it
+        self._process = subprocess.Popen(
+            [imageio_ffmpeg.get_ffmpeg_exe(), "-nostdin", "-loglevel", "error", "-i", str(path),
+             "-map", "0:a:0", "-f", "f32le", "-acodec", "pcm_f32le", "pipe:1"],
+            stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=self._errors)
+
+    def read(self, count: int) -> np.ndarray:
+        frame_bytes = 4 * self.channels
+        data = self._process.stdout.read(count * frame_bytes)
+        if len(data) < count * frame_bytes and self._process.wait() != 0:
+            self._errors.seek(0)
+            raise AudioReadError(_last_line(self._errors.read().decode(errors="replace")) or "ffmpeg failed")
+        samples = np.frombuffer(data, "<f4", count=len(data) // frame_bytes * self.channels)
+        if self.channels == 1:
+            return samples.copy()
+        return samples.reshape(-1, self.channels).mean(axis=1, dtype=np.float32)
+
+    def close(self) -> None:
+        if self._process.poll() is None:
+            self._process.kill()
+        self._process.wait()
+        self._process.stdout.close()
+        self._errors.close()
+
+
+# Bytes per sample of the uncompressed WAV subtypes (where the data size gives the frame count).
+_SAMPLE_BYTES = {"PCM_U8": 1, "PCM_S8": 1, "ULAW": 1, "ALAW": 1, "PCM_16": 2, "PCM_24": 3, "PCM_32": 4,
+                 "FLOAT": 4, "DOUBLE": 8}
+
+
+def _announced_wav_frames(path: Path, block_align: int) -> int | None:
+    """The frame count a WAV's `data` chunk header announces (libsndfile reports what the file
+    holds instead, so a cut WAV would pass for a short one); None where there is no such count."""
+    with open(path, "rb") as file:
+        if file.read(4) != b"RIFF" or file.read(4) == b"" or file.read(4) != b"WAVE":
+            return None
+        while len(header := file.read(8)) == 8:
+            size = int.from_bytes(header[4:], "little")
+            if header[:4] == b"data":
+                return None if size in (0, 0xFFFFFFFF) else size // max(block_align, 1)
+            file.seek(size + (size & 1), os.SEEK_CUR)
+    return None
+
+
+def _ogg_is_complete(path: Path) -> bool:
+    """Whether an Ogg file's last page carries the end-of-stream flag (a cut file's does not)."""
+    with open(path, "rb") as file:
+        file.seek(max(0, path.stat().st_size - 65536))
+        tail = file.read()
+    at = tail.rfind(b"OggS")
+    return at < 0 or at + 5 >= len(tail) or bool(tail[at + 5] & 0x04)
+
+
+def open_audio(path: str | Path | BinaryIO) -> tuple[SampleStream, str | None]:
+    """The sample stream of an audio file, and a note if the file looks cut short."""
+    if isinstance(path, (str, Path)):
+        path = Path(path)
+        if not path.exists():
+            raise AudioInputError(f"audio file not found: {path}")
+        name, opened = str(path), str(path)
+    else:  # an open binary file
+        name, opened = getattr(path, "name", "<stream>"), path
+    try:
+        file = sf.SoundFile(opened)
+    except (sf.LibsndfileError, RuntimeError, OSError) as err:
+        raise AudioInputError(f"cannot read audio file {name}: {err}") from None
+    if file.frames == 0:
+        file.close()
+        raise AudioInputError(f"audio file is empty: {name}")
+    if not isinstance(path, Path):
+        return _SoundfileStream(file, name, None), None
+    if file.format == "MP3":
+        file.close()
+        return _FfmpegStream(path, int(file.samplerate), int(file.channels), int(file.frames)), None
+    announced, note = None, None
+    width = _SAMPLE_BYTES.get(file.subtype)
+    if file.format in ("WAV", "WAVEX") and width is not None:
+        announced = _announced_wav_frames(path, file.channels * width)
+        if announced is not None and announced <= file.frames:
+            announced = None
+    elif file.format == "OGG" and not _ogg_is_complete(path):
+        note = "it ends without its end-of-stream page (cut short?)"
+    return _SoundfileStream(file, name, announced), note
+
+
 class FileSource:
-    """Streams any file soundfile reads (wav, flac, ogg, mp3), mixed to mono, at its own rate.
+    """Streams an audio file (wav, flac, ogg, mp3), or any SampleStream, mixed to mono, at its own
+    rate, in constant memory.
 
     `realtime=True` paces blocks at the speed of the music (for replaying a file as if live);
-    otherwise blocks come as fast as they are asked for. The file is decoded and mixed down a chunk
-    of whole blocks at a time, and blocks are slices of it: one libsndfile call per block cost more
-    than the analysis of a small block.
+    otherwise blocks come as fast as they are asked for. `duration` stops it after that many
+    seconds. The file is decoded and mixed down a chunk of whole blocks at a time, and blocks are
+    slices of it: one libsndfile call per block cost more than the analysis of a small block.
+
+    A file that stops decoding part-way ends the source there, with `error` saying where; one
+    that decodes shorter than its header announces ends normally, with `warning` saying so.
     """
 
     CHUNK_FRAMES = 1 << 16  # frames decoded at once (rounded to whole blocks)
@@ -95,38 +234,28 @@ class FileSource:
     # blocks cost less per frame (the dance is the same at any block size).
     FAST_BLOCK = 1 << 16
 
-    def __init__(self, path: str | Path | BinaryIO, block_size: int = 1024, realtime: bool = False) -> None:
+    def __init__(self, path: str | Path | BinaryIO | SampleStream, block_size: int = 1024,
+                 realtime: bool = False, duration: float | None = None) -> None:
         if block_size < 1:
             raise ValueError("block_size must be >= 1")
-        if isinstance(path, (str, Path)):
-            self.path = Path(path)
-            if not self.path.exists():
-                raise AudioInputError(f"audio file not found: {self.path}")
-            opened: str | BinaryIO = str(self.path)
-        else:  # an open binary file, e.g. the synthesised demo groove
-            self.path = Path(getattr(path, "name", "<stream>"))
-            opened = path
-        try:
-            self._file = sf.SoundFile(opened)
-        except (sf.LibsndfileError, RuntimeError, OSError) as err:
-            raise AudioInputError(f"cannot read audio file {self.path}: {err}") from None
-        if self._file.frames == 0:
-            self._file.close()
-            raise AudioInputError(f"audio file is empty: {self.path}")
-        self.sample_rate = int(self._file.samplerate)
-        self.channels = int(self._file.channels)
-        self.frames = int(self._file.frames)
+        if isinstance(path, SampleStream):
+            self._stream, self._note = path, None
+        else:
+            self._stream, self._note = open_audio(path)
+        self.path = Path(self._stream.name)
+        self.sample_rate = int(self._stream.sample_rate)
+        self.frames = int(self._stream.frames)
+        self._limit = self.frames if duration is None else min(self.frames, int(duration * self.sample_rate))
         self.block_size = block_size
         self.realtime = realtime
         self.health = InputHealth()
+        self.error: str | None = None
+        self.warning: str | None = None
         self._position = 0
+        self._decoded = 0
         self._chunk_frames = block_size * max(1, self.CHUNK_FRAMES // block_size)
         self._chunk = np.zeros(0, np.float32)  # decoded mono samples from _chunk_start on
         self._chunk_start = 0
-        # libsndfile 1.2.2 decodes VBR mp3 wrongly when read in chunks (silence or garbage after a
-        # few reads; a whole-file read is right), so mp3 is decoded once up front.
-        if self._file.format == "MP3":
-            self._chunk = self._read_mono(self.frames)
         self._started_at: float | None = None
         self.finished = False
 
@@ -139,16 +268,19 @@ class FileSource:
         due within `timeout`, or once the file is exhausted (then `finished` is True)."""
         if self.finished:
             return None
-        size = max(self.block_size, at_least)
+        size = min(max(self.block_size, at_least), self._limit - self._position)
+        if size <= 0:
+            self._end_of_audio()
+            return None
         if self.realtime and not self._wait_for_block_time(timeout, size):
             return None
         at = self._position - self._chunk_start
         if at + size > self._chunk.size:  # top the decoded chunk up to hold the whole block
-            more = self._read_mono(max(self._chunk_frames, size))
+            more = self._decode(max(self._chunk_frames, size))
             self._chunk, self._chunk_start = np.concatenate((self._chunk[at:], more)), self._position
             at = 0
             if self._chunk.size == 0:
-                self.close()
+                self._end_of_audio()
                 return None
         mono = self._chunk[at:at + size]
         self.health.inspect(mono)
@@ -156,14 +288,28 @@ class FileSource:
         self._position += mono.size
         return block
 
-    def _read_mono(self, count: int) -> np.ndarray:
+    def _decode(self, count: int) -> np.ndarray:
         """The next `count` frames (fewer at the end), mixed to mono; a new array each time, since
-        the blocks handed out are views of it."""
+        the blocks handed out are views of it. A decode error ends the audio there."""
         try:
-            data = self._file.read(count, dtype="float32", always_2d=True)
-        except (sf.LibsndfileError, RuntimeError) as err:
-            raise AudioInputError(f"cannot decode {self.path} at sample {self._position}: {err}") from None
-        return np.ascontiguousarray(data[:, 0]) if self.channels == 1 else data.mean(axis=1, dtype=np.float32)
+            samples = self._stream.read(count)
+        except AudioReadError as err:
+            self.error = (f"{self.path}: the audio stopped decoding at {self._decoded / self.sample_rate:.2f} s "
+                          f"of {self.duration:.2f} s ({err})")
+            return np.zeros(0, np.float32)
+        self._decoded += samples.size
+        return samples
+
+    def _end_of_audio(self) -> None:
+        """The audio ended (or `duration` did): say so if the file ended short of its header."""
+        self.close()
+        if self.error is not None or self._limit < self.frames <= self._position:
+            return
+        held = f"{self._position / self.sample_rate:.2f} s"
+        if self._limit - self._position > self.sample_rate // 20:  # over 50 ms missing: not rounding
+            self.warning = f"{self.path} is truncated: it decoded to {held} of the {self.duration:.2f} s its header announces"
+        elif self._note is not None:
+            self.warning = f"{self.path}: {self._note}; danced the {held} it holds"
 
     def _wait_for_block_time(self, timeout: float | None, size: int) -> bool:
         """Sleep until the next block is due (or `timeout` ends first); True once it is due."""
@@ -181,8 +327,9 @@ class FileSource:
         return True
 
     def close(self) -> None:
-        self.finished = True
-        self._file.close()
+        if not self.finished:
+            self.finished = True
+            self._stream.close()
 
     def __enter__(self) -> FileSource:
         return self

@@ -41,6 +41,29 @@ class TargetStats:
     dropped: int = 0          # socket buffer full: packet not sent
     errors: int = 0           # every failed send (refused + dropped + other OSErrors)
     last_error: str = ""
+    last_refused: int = -1    # send attempt (counted from 0) that the latest refusal ended
+
+    @property
+    def refusing(self) -> bool:
+        """Nobody listening there as of the latest sends. A connected UDP socket reports the ICMP
+        refusal of one datagram on the next send, so while the port is closed every other send
+        fails: a refusal within the last two attempts means the port is still closed."""
+        return self.refused > 0 and self.packets + self.errors - 1 - self.last_refused <= 2
+
+    def summary_line(self) -> str:
+        """One plain line for the end-of-show summary."""
+        where = f"OSC {self.address[0]}:{self.address[1]}"
+        if self.refusing:
+            return f"{where}: no one is listening there (start the receiver, or --osc none)"
+        line = f"{where}: {self.packets} packets sent"
+        if self.refused:
+            line += f"; no one listened for a while ({self.refused} refused)"
+        if self.dropped:
+            line += f"; {self.dropped} dropped (socket buffer full)"
+        other = self.errors - self.refused - self.dropped
+        if other:
+            line += f"; {other} failed ({self.last_error})"
+        return line
 
 
 @dataclass
@@ -98,6 +121,7 @@ class OscFeed:
         try:
             target.sock.send(packet)
         except ConnectionRefusedError as error:  # the ICMP error of an earlier datagram
+            stats.last_refused = stats.packets + stats.errors
             stats.refused += 1
             stats.errors += 1
             stats.last_error = str(error)
