@@ -12,6 +12,7 @@ import json
 import os
 import signal
 import sys
+import tempfile
 import threading
 import time
 import tomllib
@@ -67,7 +68,7 @@ def build_parser() -> argparse.ArgumentParser:
     view.add_argument("--headless", action="store_true", default=None, help="no window")
     p.add_argument("--fullscreen", action="store_true", help="start the window fullscreen (F toggles)")
     p.add_argument("--record", type=Path, default=None, metavar="FILE.mp4",
-                   help="render the dance to a video (with the song, for file input)")
+                   help="render the dance to a video, with the sound it danced to")
     p.add_argument("--bvh", type=Path, default=None, metavar="FILE.bvh",
                    help="write the dance as BVH motion capture (Blender, MotionBuilder, Unity), as the show runs")
     p.add_argument("--out", type=Path, default=None, metavar="DIR",
@@ -146,9 +147,10 @@ class Show:
     control: object | None
     audio_path: Path | None
     bvh: object | None = None
+    capture: object | None = None  # the live audio heard, for --record
 
 
-def open_source(args: argparse.Namespace):
+def open_source(args: argparse.Namespace, scratch: Path):
     from realtime.audio import AudioInputError, FileSource, LiveSource, list_devices
     from realtime.groove import demo_groove_wav
 
@@ -168,21 +170,26 @@ def open_source(args: argparse.Namespace):
     block = 1024 if paced else FileSource.FAST_BLOCK
     if choice == "demo":
         seconds = args.duration or DEMO_SECONDS
-        source = FileSource(demo_groove_wav(44100, seconds, args.seed), block_size=block, realtime=paced)
-        return source, "demo groove (synthesised)", None
+        groove = demo_groove_wav(44100, seconds, args.seed)
+        audio_path = None
+        if args.record is not None:  # a file ffmpeg can mux into the video
+            audio_path = scratch / groove.name
+            audio_path.write_bytes(groove.getvalue())
+        source = FileSource(audio_path or groove, block_size=block, realtime=paced)
+        return source, "demo groove (synthesised)", audio_path
     path = Path(choice)
     source = FileSource(path, block_size=block, realtime=paced)
     return source, f"file: {path}", path
 
 
-def build_show(args: argparse.Namespace) -> Show:
+def build_show(args: argparse.Namespace, scratch: Path) -> Show:
     from realtime.dance import DanceRuntime
     from realtime.engine import Engine
     from realtime.mel import MelConfig
     from realtime.osc.control import ControlListener
     from realtime.osc.sender import OscFeed
     from realtime.outputs import OscSink, RecorderSink, StageSink
-    from realtime.recorder import ShowRecorder
+    from realtime.recorder import AudioCapture, ShowRecorder
     from realtime.render.style import RenderStyle
     from realtime.skeleton import JOINT_NAMES
 
@@ -195,7 +202,7 @@ def build_show(args: argparse.Namespace) -> Show:
     if args.accent is not None and not 0 <= args.accent <= 1:
         raise UsageError(f"--accent {args.accent:g} must be within 0 (off) and 1")
     accent = True if args.accent is None else bool(args.accent) and {"depth": args.accent}
-    source, label, audio_path = open_source(args)
+    source, label, audio_path = open_source(args, scratch)
     runtime = DanceRuntime(args.model, fps=args.fps, mel_config=MelConfig(source.sample_rate, args.fps),
                            joint_names=list(JOINT_NAMES), seed=args.seed, temperature=args.temperature,
                            output_smoothing=smoothing, beat_accent=accent,
@@ -220,8 +227,12 @@ def build_show(args: argparse.Namespace) -> Show:
     control = None
     if args.control_port:
         control = ControlListener(port=args.control_port, open_to_network=args.control_open)
-    engine = Engine(source, runtime, fps=args.fps, style=args.style, control=control, sinks=sinks)
-    return Show(engine, source, label, stage, recorder, feed, control, audio_path, bvh)
+    capture = None
+    if args.record is not None and audio_path is None:  # live: the video gets the audio heard
+        capture = AudioCapture(scratch / "captured.wav", source.sample_rate)
+    engine = Engine(source, runtime, fps=args.fps, style=args.style, control=control, sinks=sinks,
+                    audio_sinks=[capture] if capture is not None else None)
+    return Show(engine, source, label, stage, recorder, feed, control, audio_path, bvh, capture)
 
 
 def report(show: Show, args: argparse.Namespace, wall_s: float) -> dict:
@@ -288,6 +299,8 @@ def run_show(show: Show, args: argparse.Namespace) -> dict:
         show.engine.stop()
         flusher.join()
         show.source.close()
+        if show.capture is not None:
+            show.audio_path = show.capture.close()
         if show.bvh is not None:
             show.bvh.close()
         if show.control is not None:
@@ -390,10 +403,11 @@ def main(argv: list[str] | None = None) -> int:
         if bare and not os.environ.get("DISPLAY"):
             # The bare demo with no display to show it on renders a video instead.
             args.headless, args.record = True, Path("choreo-demo.mp4")
-        show = build_show(args)
-        result = run_show(show, args)
-        if args.record is not None:
-            record_video(show, args)
+        with tempfile.TemporaryDirectory(prefix="choreo-") as scratch:
+            show = build_show(args, Path(scratch))
+            result = run_show(show, args)
+            if args.record is not None:
+                record_video(show, args)
         print(summary(result, args))
         return 0
     except (UsageError, AudioInputError, DanceModelError, OSError) as error:

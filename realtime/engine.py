@@ -47,6 +47,12 @@ class FrameSink(Protocol):
     def process(self, frame: ShowFrame) -> None: ...
 
 
+class AudioSink(Protocol):
+    """Hears every block the analysis hears (the captured audio a live `--record` muxes)."""
+
+    def process(self, block: AudioBlock) -> None: ...
+
+
 @dataclass
 class EngineStats:
     """Timing and health of the show; the report and the summary read these."""
@@ -73,7 +79,7 @@ class Engine:
 
     def __init__(self, source: FileSource | LiveSource, runtime: DanceRuntime, *, fps: int = 25,
                  style: str | dict | None = None, control: ControlListener | None = None,
-                 sinks: list[FrameSink] | None = None) -> None:
+                 sinks: list[FrameSink] | None = None, audio_sinks: list[AudioSink] | None = None) -> None:
         self.source = source
         self.runtime = runtime
         self.fps = fps
@@ -89,6 +95,7 @@ class Engine:
         self.state.seed = runtime.seed
         self._seen_resets = 0
         self.sinks = list(sinks or [])
+        self.audio_sinks = list(audio_sinks or [])
         self.stats = EngineStats()
         self._stop = threading.Event()
         self._silent_mel = np.full(self.mel_config.n_mels, np.log(self.mel_config.log_floor), np.float32)
@@ -135,6 +142,8 @@ class Engine:
         if jumped or self._needs_rebase:
             self._rebase(block.start)  # the device came back: restart the analysis there
         self._expected_start = block.end
+        for sink in self.audio_sinks:
+            sink.process(block)
         frames = self.mel.process(block.samples)
         if not len(frames):
             # No frame ends here, so no one reads the beat yet: the tracker hears these samples

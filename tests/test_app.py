@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -17,6 +18,7 @@ import soundfile as sf
 
 from realtime.groove import demo_groove, groove_section
 from realtime.osc.peer import RecordingPeer
+from test_record_audio import probe
 
 REPO = Path(__file__).resolve().parents[1]
 APP = REPO / "app.py"
@@ -257,3 +259,4 @@ def test_bare_demo_renders_a_video_without_a_display(tmp_path: Path, model: Path
     assert "demo groove" in done.stdout and "beats" in done.stdout
     video = tmp_path / "choreo-demo.mp4"
     assert video.stat().st_size > 100_000
+    assert re.search(r"Stream #0:\d.*: Audio: aac", probe(video))  # the groove it danced to
