@@ -1,4 +1,4 @@
-"""The benchmark command stays runnable and prints what the README quotes (figures are not judged)."""
+"""The benchmark command stays runnable and prints what docs/measurements.md quotes (figures are not judged)."""
 
 import json
 import subprocess

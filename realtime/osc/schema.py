@@ -1,7 +1,7 @@
 """THE OSC address table of Choreo: what the feed sends and what the control port accepts.
 
 Everything a stage tool sees over OSC is defined in this file: `FEED_ADDRESSES` and
-`CONTROL_ADDRESSES` are the tables (the README prints them), and the schema classes below are the
+`CONTROL_ADDRESSES` are the tables (docs/osc.md prints them), and the schema classes below are the
 only code that turns a `FeedFrame` into bytes. `P` is the prefix (default `/choreo`).
 
 Units and frames: positions in metres, y up, right-handed, joint order of skeleton.json
@@ -263,7 +263,7 @@ def make_schema(name: str, prefix: str = DEFAULT_PREFIX, orientations: bool = Fa
 
 
 def address_tables_markdown(prefix: str = DEFAULT_PREFIX) -> str:
-    """Both tables as markdown (for the README): `python -m realtime.osc.schema`."""
+    """Both tables as markdown (for docs/osc.md): `python -m realtime.osc.schema`."""
     lines = ["**Feed** (Choreo → you)", "", "| address | types | arguments | sent |", "|---|---|---|---|"]
     lines += [f"| `{a.replace('P/', prefix + '/')}` | `{t}` | {args} | {when} |" for a, t, args, when in FEED_ADDRESSES]
     lines += ["", "**Control** (you → Choreo)", "", "| address | types | range | effect |", "|---|---|---|---|"]
