@@ -59,6 +59,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--osc-schema", default="flat", choices=["flat", "joints", "osceleton"],
                    help="OSC address layout (see README)")
     p.add_argument("--osc-orientations", action="store_true", help="also send a quaternion per bone")
+    p.add_argument("--link", action="store_true",
+                   help="join the Ableton Link session and publish the tempo and beat Choreo hears")
+    p.add_argument("--link-follow", action="store_true",
+                   help="join the Ableton Link session and dance to its tempo and beat (the tracker takes "
+                        "over while no other peer is there; OSC P/link/follow switches clocks)")
     p.add_argument("--control-port", type=int, default=9001,
                    help="UDP port of the OSC control listener (0 = off; default 9001)")
     p.add_argument("--control-open", action="store_true",
@@ -224,13 +229,24 @@ def build_show(args: argparse.Namespace, scratch: Path) -> Show:
 
         bvh = BvhSink(BvhWriter(args.bvh, BvhRig(runtime.skeleton.lengths), args.fps))
         sinks.append(bvh)
+    link = None
+    if args.link or args.link_follow:
+        from realtime.link import LinkBeat, LinkError, open_link
+
+        if not getattr(source, "realtime", True):
+            raise UsageError("--link and --link-follow need the show at real-time pace (not --fast, "
+                             "not a headless --record)")
+        try:
+            link = LinkBeat(open_link(120.0), follow=args.link_follow, fps=args.fps)
+        except LinkError as error:
+            raise UsageError(str(error)) from None
     control = None
     if args.control_port:
         control = ControlListener(port=args.control_port, open_to_network=args.control_open)
     capture = None
     if args.record is not None and audio_path is None:  # live: the video gets the audio heard
         capture = AudioCapture(scratch / "captured.wav", source.sample_rate)
-    engine = Engine(source, runtime, fps=args.fps, style=args.style, control=control, sinks=sinks,
+    engine = Engine(source, runtime, fps=args.fps, style=args.style, control=control, link=link, sinks=sinks,
                     audio_sinks=[capture] if capture is not None else None)
     return Show(engine, source, label, stage, recorder, feed, control, audio_path, bvh, capture)
 
@@ -263,6 +279,7 @@ def report(show: Show, args: argparse.Namespace, wall_s: float) -> dict:
         out["captured_samples"] = audio_s
     if show.feed is not None:
         out["osc"] = [{**vars(s), "address": f"{s.address[0]}:{s.address[1]}"} for s in show.feed.stats]
+    out["beat_clock"] = show.engine.link.report() if show.engine.link is not None else {"drove": "tracker"}
     if show.control is not None:
         out["control"] = vars(show.control.stats)
     return json.loads(json.dumps(out, default=str))
@@ -299,6 +316,8 @@ def run_show(show: Show, args: argparse.Namespace) -> dict:
         show.engine.stop()
         flusher.join()
         show.source.close()
+        if show.engine.link is not None:
+            show.engine.link.close()
         if show.capture is not None:
             show.audio_path = show.capture.close()
         if show.bvh is not None:
@@ -375,6 +394,11 @@ def summary(result: dict, args: argparse.Namespace) -> str:
              f"(one frame + processing)",
              f"  input: {result['input_health']['xruns']} xruns, {result['input_health']['dropouts']} dropouts, "
              f"{result['input_health']['nonfinite_samples']} non-finite samples"]
+    clock = result["beat_clock"]
+    if "link_frames" in clock:
+        lines.append(f"  Ableton Link: the {clock['drove']} clock drove the beat ({clock['link_frames']} frames "
+                     f"from the session, {clock['tracker_frames']} from the tracker); {clock['peers_max']} "
+                     f"other peers at most; session {clock['session_bpm']} BPM")
     if "osc" in result:
         for target in result["osc"]:
             lines.append(f"  OSC {target['address']}: {target['packets']} packets sent, "

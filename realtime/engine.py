@@ -21,6 +21,7 @@ import numpy as np
 from realtime.audio import AudioBlock, FileSource, LiveSource
 from realtime.beats.tracker import BeatTracker
 from realtime.dance import BeatClock, BeatPhase, DanceRuntime, parse_style
+from realtime.link import LinkBeat
 from realtime.mel import MelConfig, StreamingMel
 from realtime.osc.control import ControlListener, ControlState
 
@@ -79,6 +80,7 @@ class Engine:
 
     def __init__(self, source: FileSource | LiveSource, runtime: DanceRuntime, *, fps: int = 25,
                  style: str | dict | None = None, control: ControlListener | None = None,
+                 link: LinkBeat | None = None,
                  sinks: list[FrameSink] | None = None, audio_sinks: list[AudioSink] | None = None) -> None:
         self.source = source
         self.runtime = runtime
@@ -93,6 +95,8 @@ class Engine:
         initial = parse_style(style, runtime.styles)
         self.state.weights = {name: float(w) for name, w in zip(runtime.styles, initial)}
         self.state.seed = runtime.seed
+        self.link = link  # Ableton Link: publishes the tracker's beat, or gives the session's
+        self.state.link_follow = link is not None and link.follow
         self._seen_resets = 0
         self.sinks = list(sinks or [])
         self.audio_sinks = list(audio_sinks or [])
@@ -203,6 +207,11 @@ class Engine:
     def _emit(self, index: int, mel_frame: np.ndarray, beat: BeatPhase, idle: bool, began: float) -> None:
         self._apply_control()
         weights, style_weights, style = self._style()
+        if self.link is not None:
+            self.link.follow = self.state.link_follow
+            heard = self.beat_clock.latest
+            heard_bpm = float(heard.bpm) if heard is not None and heard.confidence > 0 and not idle else 0.0
+            beat = self.link.process(beat, heard_bpm)
         pose = self.runtime.step(mel_frame, beat, weights, energy=self.state.energy)
         if self.state.hold and self._held_pose is not None:
             pose = self._held_pose
@@ -215,6 +224,8 @@ class Engine:
             bpm = self._last_bpm = float(tracker_state.bpm)
         else:
             bpm = 0.0  # no tempo heard (yet): the feed says 0
+        if self.link is not None and self.link.driver == "link":
+            bpm = 60.0 / beat.period_s  # the session's tempo (as the dance glides to it)
         beat_index = None
         if beat.fired:
             self.stats.beats += 1
