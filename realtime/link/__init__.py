@@ -12,10 +12,12 @@
 
 Switching clocks glides: the beat position Choreo dances to stays continuous and the offset
 between the old clock's and the new clock's grid decays to a whole number of beats with a time
-constant of `GLIDE_S`. A tempo change glides too: the period the dance is given moves to the new
-one with the same time constant, while the beat grid itself is the session's at once (beats stay
-on the DJ's grid). A frame's Link time is the moment the engine makes it, which is when its OSC
-frame leaves; the measured offset against another peer is in docs/stage-sync.md.
+constant of `GLIDE_S` (never backwards). A tempo change glides too: the period the dance is given
+moves to the new one with the same time constant, while the beat grid itself is the session's at
+once (beats stay on the DJ's grid). A frame's Link time is the moment the engine makes it, which
+is when its OSC frame leaves. The session's grid is known ahead, so while it drives, a beat fires
+on the frame nearest to it (up to half a frame early) rather than on the first frame after it;
+the measured offsets against another peer are in docs/stage-sync.md.
 """
 
 from __future__ import annotations
@@ -25,7 +27,7 @@ from dataclasses import dataclass
 
 from realtime.dance import BeatPhase
 
-GLIDE_S = 1.0            # time constant of a clock switch and of a tempo change
+GLIDE_S = 0.5            # time constant of a clock switch and of a tempo change
 TEMPO_TOLERANCE_BPM = 0.05  # lead: the session tempo is re-set when the tracker's differs by more
 PHASE_TOLERANCE = 0.02   # lead: the session grid is moved when it is off the heard beats by more (beats)
 QUANTUM = 4.0            # beats per bar, Link's quantum
@@ -74,10 +76,11 @@ class LinkBeat:
     time base of the whole session.
     """
 
-    def __init__(self, session, follow: bool = False, quantum: float = QUANTUM) -> None:
+    def __init__(self, session, follow: bool = False, quantum: float = QUANTUM, fps: int = 25) -> None:
         self.session = session
         self.follow = follow
         self.quantum = quantum
+        self.fps = fps
         self.stats = LinkStats()
         self.reset()
 
@@ -132,7 +135,11 @@ class LinkBeat:
         self._period_s = period if self._period_s is None else \
             period + (self._period_s - period) * math.exp(-dt / GLIDE_S)
         position = target + self._offset
-        fired = self._position is not None and math.floor(position) > math.floor(self._position)
+        fired = False
+        if self._position is not None:
+            position = max(position, self._position)
+            ahead = 0.5 / (self.fps * self._period_s)  # half a frame, in beats
+            fired = math.floor(position + ahead) > math.floor(self._position + ahead)
         self._position = position
         return BeatPhase(fired, position - math.floor(position), self._period_s)
 
