@@ -16,7 +16,10 @@ Channels: the root `Xposition Yposition Zposition`, every joint `Zrotation Xrota
 (degrees, parent-from-child rotation Rz·Rx·Ry); the ROOT OFFSET is zero, so the root's position
 channels are the pelvis position under either reading of them.
 
-    python -m realtime.bvh POSES.npy --out dance.bvh [--model models/lstm_mdn.onnx]
+    python -m realtime.bvh POSES.npy --out dance.bvh [--model models/lstm_mdn.onnx] [--verify]
+
+`--verify` reads the file back with a parser Choreo did not write (bvhio, a dev dependency) and
+prints the largest distance between a joint there and in the poses.
 """
 
 from __future__ import annotations
@@ -252,6 +255,23 @@ def convert(poses: np.ndarray, lengths_m: tuple[float, ...], out: Path, fps: int
     return writer.frames
 
 
+def verify(path: Path, poses: np.ndarray) -> float:
+    """Largest joint distance (cm) between the poses and the file as bvhio reads it."""
+    try:
+        import bvhio
+    except ImportError:
+        raise ValueError("--verify needs bvhio: pip install bvhio") from None
+    root = bvhio.readAsHierarchy(str(path))
+    joints = {joint.Name: joint for joint, _, _ in root.layout()}
+    worst = 0.0
+    for frame, pose in enumerate(poses):
+        root.loadPose(frame)
+        read = np.array([list(joints[name].PositionWorld) for name in JOINT_NAMES])
+        if np.all(np.isfinite(pose)):
+            worst = max(worst, float(np.linalg.norm(read - pose * CM_PER_M, axis=-1).max()))
+    return worst
+
+
 def main(argv: list[str] | None = None) -> int:
     from realtime.dance import DEFAULT_MODEL, DanceModelError
 
@@ -262,6 +282,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--model", type=Path, default=DEFAULT_MODEL,
                         help="the dance model that danced them (its link lengths; default the shipped one)")
     parser.add_argument("--fps", type=int, default=25, help="frame rate of the poses (default 25, the model's)")
+    parser.add_argument("--verify", action="store_true",
+                        help="read the file back with bvhio and print the largest joint error")
     args = parser.parse_args(argv)
     try:
         if not 1 <= args.fps <= 240:
@@ -271,11 +293,14 @@ def main(argv: list[str] | None = None) -> int:
             raise ValueError(f"{args.poses}: expected poses [frames, {N_JOINTS}, 3], got {list(poses.shape)}")
         lengths = model_lengths(args.model)
         frames = convert(poses.astype(np.float64), lengths, args.out, args.fps)
+        worst = verify(args.out, poses.astype(np.float64)) if args.verify else None
     except (OSError, ValueError, DanceModelError) as error:
         print(f"realtime.bvh: error: {error}", file=sys.stderr)
         return 2
     print(f"{args.out}: {frames} frames ({frames / args.fps:.2f} s at {args.fps} fps), "
           f"{len(BvhRig(lengths).nodes)} joints, centimetres")
+    if worst is not None:
+        print(f"read back by bvhio: largest joint error {worst:.4f} cm")
     return 0
 
 

@@ -80,9 +80,11 @@ def test_the_cli_converts_poses_and_refuses_bad_input_in_one_line(tmp_path):
     poses = random_poses(np.random.default_rng(5), 30)
     np.save(tmp_path / "poses.npy", poses.astype(np.float32))
     ok = subprocess.run([sys.executable, "-m", "realtime.bvh", str(tmp_path / "poses.npy"),
-                         "--out", str(tmp_path / "dance.bvh")], cwd=REPO, capture_output=True, text=True)
+                         "--out", str(tmp_path / "dance.bvh"), "--verify"], cwd=REPO, capture_output=True, text=True)
     assert ok.returncode == 0, ok.stderr
     assert "30 frames (1.20 s at 25 fps)" in ok.stdout
+    worst = float(ok.stdout.split("largest joint error ")[1].split()[0])
+    assert 0.0 <= worst < 0.1
     positions, _ = read_positions(tmp_path / "dance.bvh")
     assert np.linalg.norm(positions - poses * 100, axis=-1).max() < 0.1
 
