@@ -24,6 +24,9 @@ from conftest import REPO
 
 link = pytest.importorskip("link", reason="LinkPython-extern is a dependency: pip install -e .")
 FRAME_MS = 40.0  # one video frame at 25 fps
+# The paced demo replay hands the engine 1024-sample blocks, so frames leave up to one block
+# (23 ms at 44.1 kHz) off their 40 ms grid: a beat's frame can be that much further from the beat.
+BLOCK_MS = 1024 / 44.1
 
 
 def run_bench(scenario: str) -> dict:
@@ -42,7 +45,8 @@ def test_following_a_session_beats_land_on_its_grid_and_the_tracker_takes_over()
     for window, bpm in (("at_120_bpm", 120.0), ("at_132_bpm", 132.0)):
         grid = result[window]
         assert grid["choreo_bpm_median"] == pytest.approx(bpm, rel=0.01), window
-        assert grid["beats"] >= 5 and grid["beat_offset_ms_max_abs"] < FRAME_MS, window
+        assert grid["beats"] >= 5 and abs(grid["beat_offset_ms_median"]) < FRAME_MS / 2, window
+        assert grid["beat_offset_ms_max_abs"] < FRAME_MS + BLOCK_MS, window
         assert grid["phase_offset_ms_p95_abs"] < FRAME_MS, window
     # A tempo change reaches Choreo's feed within a few frames (then the period glides).
     assert result["tempo_change_first_seen_ms"] < 5 * FRAME_MS
@@ -51,7 +55,7 @@ def test_following_a_session_beats_land_on_its_grid_and_the_tracker_takes_over()
     assert abs(off["choreo_bpm_median"] - 132.0) > 4 and off["session_bpm_median"] == pytest.approx(
         off["choreo_bpm_median"], rel=0.01)
     # ... and 1 follows the session again, on its grid; neither switch jumps the beat.
-    assert result["switched_on"]["beat_offset_ms_max_abs"] < FRAME_MS
+    assert result["switched_on"]["beat_offset_ms_max_abs"] < FRAME_MS + BLOCK_MS
     assert result["switch_phase_jump_beats_max"] < 0.1
     # The peer leaves: the tracker drives, at the demo groove's second tempo (128 BPM).
     assert result["peer_gone_choreo_bpm"] == pytest.approx(128.0, rel=0.01)
