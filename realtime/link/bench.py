@@ -79,7 +79,7 @@ class Peer:
         from pythonosc.osc_packet import OscPacket
 
         loop = asyncio.get_running_loop()
-        self.link = aalink.Link(self.tempo, loop)
+        self.link = aalink.Link(self.tempo)
         self.link.quantum = 4
         self.link.enabled = True
         peer = self
