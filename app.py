@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import signal
 import sys
@@ -16,7 +17,9 @@ import tempfile
 import threading
 import time
 import tomllib
-from dataclasses import dataclass
+from collections.abc import Callable
+from contextlib import ExitStack
+from dataclasses import dataclass, field
 from importlib import metadata
 from pathlib import Path
 
@@ -122,21 +125,85 @@ def load_config(path: Path, parser: argparse.ArgumentParser) -> dict:
         if dest not in known:
             raise UsageError(f"config file {path}: unknown setting {key!r}")
         action = known[dest]
-        if dest in ("model", "record", "out", "bvh"):
-            value = Path(value)
-        elif dest == "osc" and isinstance(value, str):
-            value = [value]
-        elif action.nargs == 0 and not isinstance(value, bool):  # an on/off flag
-            raise UsageError(f"config file {path}: {key} must be true or false")
-        elif action.type is not None and not isinstance(value, bool):
-            try:
-                value = action.type(value)
-            except (TypeError, ValueError):
-                raise UsageError(f"config file {path}: {key} = {value!r} is not valid") from None
+        value = _config_value(value, action, f"config file {path}: {key}")
         if action.choices is not None and value not in action.choices:
             raise UsageError(f"config file {path}: {key} must be one of {', '.join(action.choices)}")
         values[dest] = value
     return values
+
+
+def _config_value(value: object, action: argparse.Action, where: str) -> object:
+    """A TOML value as its flag takes it; a wrong type is one line naming the setting."""
+    if action.nargs == 0 or isinstance(action, argparse.BooleanOptionalAction):  # an on/off flag
+        if not isinstance(value, bool):
+            raise UsageError(f"{where} must be true or false")
+        return value
+    if action.dest == "osc":
+        value = [value] if isinstance(value, str) else value
+        if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
+            raise UsageError(f"{where} must be \"HOST:PORT\" or a list of them")
+        return value
+    if action.type is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise UsageError(f"{where} must be a whole number, not {value!r}")
+        return value
+    if action.type is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise UsageError(f"{where} must be a number, not {value!r}")
+        return float(value)
+    if action.dest == "device" and isinstance(value, int) and not isinstance(value, bool):
+        return str(value)  # a device index
+    if not isinstance(value, str):
+        raise UsageError(f"{where} must be a string, not {value!r}")
+    return Path(value) if action.type is Path else value
+
+
+def check_args(args: argparse.Namespace) -> None:
+    """Every range a flag has, named, before anything is opened."""
+    if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
+        raise UsageError(f"--duration {args.duration:g} must be a number of seconds above 0")
+    if not 0 <= args.control_port <= 65535:
+        raise UsageError(f"--control-port {args.control_port} must be 0 (off) or a port 1..65535")
+    if args.sample_rate is not None and args.sample_rate <= 0:
+        raise UsageError(f"--sample-rate {args.sample_rate} must be a rate in Hz above 0")
+    if args.record is not None:
+        from realtime.render.export import check_video_path
+
+        try:
+            check_video_path(args.record)
+        except (OSError, ValueError) as error:
+            raise UsageError(f"--record: {error}") from None
+
+
+class Outcome:
+    """How the show ended, for report.json and the exit status: "finished", "interrupted" (by
+    SIGINT/SIGTERM: exit 128 + the signal) or "error" (exit 2, with the message)."""
+
+    def __init__(self) -> None:
+        self.signal: int | None = None
+        self.error: str | None = None
+        self.stop: Callable[[], None] = lambda: None  # the engine's, once there is one
+
+    def interrupt(self, signum: int) -> None:
+        self.signal = signum
+        self.stop()
+
+    def fail(self, message: str) -> None:
+        if self.error is None:
+            self.error = message
+        self.stop()
+
+    @property
+    def ended(self) -> str:
+        return "error" if self.error else "interrupted" if self.signal else "finished"
+
+    @property
+    def exit_code(self) -> int:
+        return 2 if self.error else 128 + self.signal if self.signal else 0
+
+
+class Interrupted(BaseException):
+    """A stop signal while the show was still being set up (nothing was written yet)."""
 
 
 @dataclass
@@ -153,11 +220,12 @@ class Show:
     audio_path: Path | None
     bvh: object | None = None
     capture: object | None = None  # the live audio heard, for --record
+    outcome: Outcome = field(default_factory=Outcome)
 
 
 def open_source(args: argparse.Namespace, scratch: Path):
     from realtime.audio import AudioInputError, FileSource, LiveSource, list_devices
-    from realtime.groove import demo_groove_wav
+    from realtime.groove import DemoGroove
 
     choice = args.input
     if choice is None:
@@ -175,20 +243,24 @@ def open_source(args: argparse.Namespace, scratch: Path):
     block = 1024 if paced else FileSource.FAST_BLOCK
     if choice == "demo":
         seconds = args.duration or DEMO_SECONDS
-        groove = demo_groove_wav(44100, seconds, args.seed)
+        groove = DemoGroove(44100, seconds, args.seed)  # synthesised as it plays: constant memory
         audio_path = None
         if args.record is not None:  # a file ffmpeg can mux into the video
-            audio_path = scratch / groove.name
-            audio_path.write_bytes(groove.getvalue())
+            audio_path = scratch / "demo-groove.wav"
+            groove.write_wav(audio_path)
         source = FileSource(audio_path or groove, block_size=block, realtime=paced)
         return source, "demo groove (synthesised)", audio_path
     path = Path(choice)
-    source = FileSource(path, block_size=block, realtime=paced)
+    source = FileSource(path, block_size=block, realtime=paced, duration=args.duration)
     return source, f"file: {path}", path
 
 
-def build_show(args: argparse.Namespace, scratch: Path) -> Show:
-    from realtime.dance import DanceRuntime
+def build_show(args: argparse.Namespace, scratch: Path, opened: ExitStack) -> Show:
+    """Checks and opens everything (what is opened goes on `opened`, closed if a later check
+    fails); the output files come last, so a show that cannot start leaves them as they were."""
+    import numpy as np
+
+    from realtime.dance import DanceRuntime, parse_style
     from realtime.engine import Engine
     from realtime.mel import MelConfig
     from realtime.osc.control import ControlListener
@@ -207,28 +279,37 @@ def build_show(args: argparse.Namespace, scratch: Path) -> Show:
     if args.accent is not None and not 0 <= args.accent <= 1:
         raise UsageError(f"--accent {args.accent:g} must be within 0 (off) and 1")
     accent = True if args.accent is None else bool(args.accent) and {"depth": args.accent}
+    check_args(args)
+    outcome = Outcome()
+    recorder = None
+    if args.out is not None:  # claimed (locked, checked) now; its files start with the show
+        recorder = ShowRecorder(args.out)
+        opened.callback(recorder.close)
     source, label, audio_path = open_source(args, scratch)
+    opened.callback(source.close)
+    needed = 2 * MelConfig.fmax
+    if source.sample_rate < needed:
+        raise UsageError(f"{label.partition(': ')[2] or label} is sampled at {source.sample_rate} Hz: "
+                         f"Choreo needs at least {needed:.0f} Hz (its mel bands reach {MelConfig.fmax:.0f} Hz)")
     runtime = DanceRuntime(args.model, fps=args.fps, mel_config=MelConfig(source.sample_rate, args.fps),
                            joint_names=list(JOINT_NAMES), seed=args.seed, temperature=args.temperature,
                            output_smoothing=smoothing, beat_accent=accent,
                            foot_pin=True if args.foot_pin is None else args.foot_pin)
+    if isinstance(args.style, str) and "=" in args.style:  # a blend: weights so large that their sum
+        with np.errstate(over="ignore"):  # overflows are refused
+            weights = parse_style(args.style, runtime.styles)
+        if abs(float(weights.sum()) - 1.0) > 1e-3:
+            raise UsageError(f"--style {args.style}: the weights are too large (use e.g. tango=0.7,waltz=0.3)")
     stage = StageSink(args.fps, RenderStyle().pulse_decay_s, keep_history=args.record is not None)
     sinks: list = [stage]
     targets = [t for t in (args.osc or [DEFAULT_OSC]) if t.lower() != "none"]
     feed = None
     if targets:
         feed = OscFeed(targets, schema=args.osc_schema, orientations=args.osc_orientations)
+        opened.callback(feed.close)
         sinks.append(OscSink(feed, runtime.styles))
-    recorder = None
-    if args.out is not None:
-        recorder = ShowRecorder(args.out)
-        sinks.append(RecorderSink(recorder))
-    bvh = None
-    if args.bvh is not None:
-        from realtime.bvh import BvhRig, BvhSink, BvhWriter
-
-        bvh = BvhSink(BvhWriter(args.bvh, BvhRig(runtime.skeleton.lengths), args.fps))
-        sinks.append(bvh)
+    if recorder is not None:
+        sinks.append(RecorderSink(recorder, outcome.fail))
     link = None
     if args.link or args.link_follow:
         from realtime.link import LinkBeat, LinkError, open_link
@@ -240,15 +321,26 @@ def build_show(args: argparse.Namespace, scratch: Path) -> Show:
             link = LinkBeat(open_link(120.0), follow=args.link_follow, fps=args.fps)
         except LinkError as error:
             raise UsageError(str(error)) from None
+        opened.callback(link.close)
     control = None
     if args.control_port:
         control = ControlListener(port=args.control_port, open_to_network=args.control_open)
+        opened.callback(control.close)
+    bvh = None
+    if args.bvh is not None:
+        from realtime.bvh import BvhRig, BvhSink, BvhWriter
+
+        bvh = BvhSink(BvhWriter(args.bvh, BvhRig(runtime.skeleton.lengths), args.fps))
+        opened.callback(bvh.close)
+        sinks.append(bvh)
     capture = None
     if args.record is not None and audio_path is None:  # live: the video gets the audio heard
         capture = AudioCapture(scratch / "captured.wav", source.sample_rate)
+        opened.callback(capture.close)
     engine = Engine(source, runtime, fps=args.fps, style=args.style, control=control, link=link, sinks=sinks,
                     audio_sinks=[capture] if capture is not None else None)
-    return Show(engine, source, label, stage, recorder, feed, control, audio_path, bvh, capture)
+    outcome.stop = engine.stop
+    return Show(engine, source, label, stage, recorder, feed, control, audio_path, bvh, capture, outcome)
 
 
 def report(show: Show, args: argparse.Namespace, wall_s: float) -> dict:
@@ -256,8 +348,9 @@ def report(show: Show, args: argparse.Namespace, wall_s: float) -> dict:
     audio_s = getattr(show.source, "position", None)
     health = show.source.health.as_dict()
     seconds = stats.frames / args.fps
+    paced = getattr(show.source, "realtime", True)  # a live show, or a file replayed at its pace
     out = {
-        "version": version(), "input": show.input_label, "model": str(args.model),
+        "version": version(), "ended": None, "input": show.input_label, "model": str(args.model),
         "temperature": show.engine.runtime.temperature,
         "output_smoothing": show.engine.runtime.output_smoothing,
         "beat_accent": show.engine.runtime.beat_accent,
@@ -265,20 +358,23 @@ def report(show: Show, args: argparse.Namespace, wall_s: float) -> dict:
         "style": show.engine.state.blend, "fps": args.fps, "frames": stats.frames,
         "danced_seconds": round(seconds, 2), "beats": stats.beats,
         "tempo_bpm": round(stats.last_bpm, 1), "idle_frames": stats.idle_frames,
-        "deadline_misses": stats.deadline_misses, "resets": stats.resets,
+        "pace": "real time" if paced else "as fast as it goes", "resets": stats.resets,
         "sink_errors": stats.sink_errors, "wall_seconds": round(wall_s, 2),
         "realtime_factor": round(seconds / wall_s, 1) if wall_s > 0 else None,
         "input_health": health, "model_recoveries": show.engine.runtime.recoveries,
         "model_stall_kicks": show.engine.runtime.kicks,
         **stats.cost_summary(),
+    }
+    if paced:  # deadlines and latency exist only where the music plays in real time
+        out["deadline_misses"] = stats.deadline_misses
         # Audio-to-output latency inside Choreo: waiting for the frame's last sample is at most one
         # frame; processing adds the frame cost. Measured end to end by `python -m realtime.bench`.
-        "latency_ms_bound": round(1000 / args.fps + stats.cost_summary()["frame_cost_us_p99"] / 1000, 1),
-    }
+        out["latency_ms_bound"] = round(1000 / args.fps + out["frame_cost_us_p99"] / 1000, 1)
     if audio_s is not None:
         out["captured_samples"] = audio_s
     if show.feed is not None:
-        out["osc"] = [{**vars(s), "address": f"{s.address[0]}:{s.address[1]}"} for s in show.feed.stats]
+        out["osc"] = [{**vars(s), "address": f"{s.address[0]}:{s.address[1]}", "no_listener": s.refusing}
+                      for s in show.feed.stats]
     out["beat_clock"] = show.engine.link.report() if show.engine.link is not None else {"drove": "tracker"}
     if show.control is not None:
         out["control"] = vars(show.control.stats)
@@ -286,15 +382,15 @@ def report(show: Show, args: argparse.Namespace, wall_s: float) -> dict:
 
 
 def run_show(show: Show, args: argparse.Namespace) -> dict:
+    """Runs the show until its audio ends, `--duration`, a stop signal or a fatal output error
+    (see Outcome); the result is the report, its "ended" still to be filled in."""
     from realtime.render.window import ShowWindow, WindowError
 
-    stop_signals = {signal.SIGINT: signal.getsignal(signal.SIGINT),
-                    signal.SIGTERM: signal.getsignal(signal.SIGTERM)}
-    for sig in stop_signals:
-        signal.signal(sig, lambda *_: show.engine.stop())
     limit = args.duration
     if limit is not None and args.input == "live":
-        threading.Timer(limit, show.engine.stop).start()
+        timer = threading.Timer(limit, show.engine.stop)
+        timer.daemon = True
+        timer.start()
     want_window = args.window or (args.window is None and not args.headless and os.environ.get("DISPLAY"))
     window = None
     if want_window:
@@ -305,6 +401,9 @@ def run_show(show: Show, args: argparse.Namespace) -> dict:
                 raise UsageError(str(error)) from None
             print(f"choreo: no window ({error}); running headless", file=sys.stderr)
     started = time.monotonic()
+    if show.recorder is not None:  # the show starts: from here on its files replace any earlier show's
+        show.recorder.begin()
+        show.recorder.write_report(report(show, args, 0.0))
     flusher = threading.Thread(target=_flush_periodically, args=(show, args, started), daemon=True)
     flusher.start()
     try:
@@ -324,12 +423,7 @@ def run_show(show: Show, args: argparse.Namespace) -> dict:
             show.bvh.close()
         if show.control is not None:
             show.control.close()
-        for sig, handler in stop_signals.items():
-            signal.signal(sig, handler)
-    result = report(show, args, time.monotonic() - started)
-    if show.recorder is not None:
-        show.recorder.close(result)
-    return result
+    return report(show, args, time.monotonic() - started)
 
 
 def _flush_periodically(show: Show, args: argparse.Namespace, started: float) -> None:
@@ -385,13 +479,17 @@ def record_video(show: Show, args: argparse.Namespace) -> None:
                  progress=sys.stderr.isatty())
 
 
-def summary(result: dict, args: argparse.Namespace) -> str:
+def summary(result: dict, args: argparse.Namespace, feed=None) -> str:
+    cost = f"frame cost median {result['frame_cost_us_median']} us, p99 {result['frame_cost_us_p99']} us"
+    if "deadline_misses" in result:
+        pace = (f"  {cost}; deadline misses {result['deadline_misses']}; latency <= "
+                f"{result['latency_ms_bound']} ms (one frame + processing)")
+    else:
+        pace = (f"  replayed as fast as it goes: {result['frames']} frames in {result['wall_seconds']} s, "
+                f"{result['realtime_factor']}x real time; {cost}")
     lines = [f"choreo {result['version']}: {result['input']}",
              f"  danced {result['frames']} frames ({result['danced_seconds']} s at {args.fps} fps), "
-             f"{result['beats']} beats, tempo {result['tempo_bpm']} BPM",
-             f"  frame cost median {result['frame_cost_us_median']} us, p99 {result['frame_cost_us_p99']} us; "
-             f"deadline misses {result['deadline_misses']}; latency <= {result['latency_ms_bound']} ms "
-             f"(one frame + processing)",
+             f"{result['beats']} beats, tempo {result['tempo_bpm']} BPM", pace,
              f"  input: {result['input_health']['xruns']} xruns, {result['input_health']['dropouts']} dropouts, "
              f"{result['input_health']['nonfinite_samples']} non-finite samples"]
     clock = result["beat_clock"]
@@ -399,47 +497,103 @@ def summary(result: dict, args: argparse.Namespace) -> str:
         lines.append(f"  Ableton Link: the {clock['drove']} clock drove the beat ({clock['link_frames']} frames "
                      f"from the session, {clock['tracker_frames']} from the tracker); {clock['peers_max']} "
                      f"other peers at most; session {clock['session_bpm']} BPM")
-    if "osc" in result:
-        for target in result["osc"]:
-            lines.append(f"  OSC {target['address']}: {target['packets']} packets sent, "
-                         f"{target['refused']} refused (no listener there), {target['errors']} send errors")
+    if feed is not None:
+        lines += [f"  {target.summary_line()}" for target in feed.stats]
     if args.record is not None:
         lines.append(f"  video: {args.record}")
     if args.bvh is not None:
         lines.append(f"  BVH: {args.bvh} ({result['frames']} frames, centimetres)")
     if args.out is not None:
         lines.append(f"  files: {args.out}/poses.npy, beats.txt, report.json")
+    if result["ended"] != "finished":
+        lines.append(f"  ended: {result['ended']}")
     return "\n".join(lines)
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Exit status: 0 finished, 2 a fatal error (one `choreo: error:` line), 128 + the signal
+    (130 SIGINT, 143 SIGTERM) when stopped; the outputs are flushed and consistent in every case."""
+    running: list[Outcome] = []  # the show's outcome once it runs; before that a signal aborts the set-up
+
+    def on_signal(signum: int, _frame: object) -> None:
+        if running:
+            running[0].interrupt(signum)
+        else:
+            raise Interrupted(signum)
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, on_signal)
+    try:
+        return _main(argv, running)
+    except Interrupted as stop:
+        print("choreo: interrupted", file=sys.stderr)
+        return 128 + stop.args[0]
+
+
+def _main(argv: list[str] | None, running: list[Outcome]) -> int:
     from realtime.audio import AudioInputError, list_devices
     from realtime.dance import DanceModelError
 
     try:
         args = parse_args(argv)
         if args.list_devices:
-            for device in list_devices():
-                print(f"{device['index']:3d}  {device['name']}  ({device['hostapi']}, "
-                      f"{device['input_channels']} ch, {device['default_samplerate']:.0f} Hz)")
-            return 0
+            return list_capture_devices(list_devices())
         bare = not (sys.argv[1:] if argv is None else argv)
         if bare and not os.environ.get("DISPLAY"):
             # The bare demo with no display to show it on renders a video instead.
             args.headless, args.record = True, Path("choreo-demo.mp4")
-        with tempfile.TemporaryDirectory(prefix="choreo-") as scratch:
-            show = build_show(args, Path(scratch))
+        with tempfile.TemporaryDirectory(prefix="choreo-") as scratch, ExitStack() as opened:
+            show = build_show(args, Path(scratch), opened)
+            running.append(show.outcome)
             result = run_show(show, args)
-            if args.record is not None:
-                record_video(show, args)
-        print(summary(result, args))
-        return 0
+            running.clear()  # from here a signal stops what is left to do at once
+            return finish(show, args, result)
     except (UsageError, AudioInputError, DanceModelError, OSError) as error:
         print(f"choreo: error: {error}", file=sys.stderr)
         return 2
     except ValueError as error:  # bad style blend, OSC target, ...
         print(f"choreo: error: {error}", file=sys.stderr)
         return 2
+
+
+def finish(show: Show, args: argparse.Namespace, result: dict) -> int:
+    """After the dance: the video, the final report, the summary and the exit status."""
+    outcome = show.outcome
+    if getattr(show.source, "error", None):
+        outcome.fail(show.source.error)
+    if args.record is not None:
+        try:
+            record_video(show, args)
+        except (RuntimeError, OSError, ValueError) as error:
+            outcome.fail(f"--record {args.record}: {error}")
+        except Interrupted as stop:
+            outcome.signal = stop.args[0]
+    result["ended"] = outcome.ended
+    if outcome.error:
+        result["error"] = outcome.error
+    if show.recorder is not None:
+        try:
+            show.recorder.close(result)
+        except OSError as error:
+            outcome.fail(str(error))
+    print(summary(result, args, show.feed))
+    if getattr(show.source, "warning", None):
+        print(f"choreo: warning: {show.source.warning}", file=sys.stderr)
+    if outcome.error:
+        print(f"choreo: error: {outcome.error}", file=sys.stderr)
+    return outcome.exit_code
+
+
+def list_capture_devices(devices: list[dict]) -> int:
+    """`--list-devices`: one line per capture device, or what to check when there is none."""
+    for device in devices:
+        print(f"{device['index']:3d}  {device['name']}  ({device['hostapi']}, "
+              f"{device['input_channels']} ch, {device['default_samplerate']:.0f} Hz)")
+    if not devices:
+        print("no audio capture device found: check that the sound card or audio interface is plugged in "
+              "and not held by another program (for JACK, that jackd is running); without one, "
+              "`choreo` dances to its built-in demo groove")
+    return 0
 
 
 if __name__ == "__main__":

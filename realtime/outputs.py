@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import threading
+from collections.abc import Callable
 
 import numpy as np
 
@@ -31,13 +32,23 @@ class OscSink:
 
 
 class RecorderSink:
-    """Writes poses.npy / beats.txt as frames arrive (see ShowRecorder)."""
+    """Writes poses.npy / beats.txt as frames arrive (see ShowRecorder). A write that fails (a full
+    disk) is not one more counted sink error: `on_error` hears it once, to stop the show, since
+    the files can no longer hold what is danced."""
 
-    def __init__(self, recorder: ShowRecorder) -> None:
+    def __init__(self, recorder: ShowRecorder, on_error: Callable[[str], None]) -> None:
         self.recorder = recorder
+        self.on_error = on_error
+        self.error: str | None = None
 
     def process(self, frame: ShowFrame) -> None:
-        self.recorder.process(frame.pose, frame.time if frame.beat_index is not None else None)
+        if self.error is not None:
+            return
+        try:
+            self.recorder.process(frame.pose, frame.time if frame.beat_index is not None else None)
+        except OSError as error:
+            self.error = str(error)
+            self.on_error(self.error)
 
 
 class StageSink:

@@ -1,9 +1,9 @@
 """What a show leaves behind, written as it runs.
 
 `ShowRecorder` (`--out DIR`): poses.npy, beats.txt and report.json. Every file is valid at every
-moment: poses.npy's header is rewritten in place with the frame count after each flush, beats are
-appended line by line, and the report is replaced atomically. So an interrupted show (Ctrl-C,
-SIGTERM, a crash) leaves what was danced.
+moment: poses.npy's header is rewritten in place with the frame count after each flush, beats
+follow their frames, and the report is replaced atomically. So an interrupted show (Ctrl-C,
+SIGTERM, a crash, a full disk) leaves what was danced. The folder is locked for the show's life.
 
 `AudioCapture` (`--record` of a live show): the audio the engine heard, streamed to a WAV file, so
 the video can carry the sound it was danced to.
@@ -11,9 +11,12 @@ the video can carry the sound it was danced to.
 
 from __future__ import annotations
 
+import fcntl
+import io
 import json
 import os
 import queue
+import tempfile
 import threading
 from pathlib import Path
 
@@ -31,51 +34,137 @@ def _npy_header(frames: int, joints: int) -> bytes:
     return b"\x93NUMPY\x01\x00" + len(body).to_bytes(2, "little") + body.encode("latin1")
 
 
+def _claim(directory: Path) -> int:
+    """Creates the output folder if need be and locks it for this process (released when the
+    descriptor closes, or the process dies): two shows never interleave their files."""
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+        lock = os.open(directory, os.O_RDONLY | os.O_DIRECTORY)
+    except OSError as error:
+        raise OSError(f"cannot use {directory} as the output folder (--out): {error.strerror}") from None
+    try:
+        fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        os.close(lock)
+        raise OSError(f"{directory} is the output folder of another show that is running (--out): "
+                      "stop that show or choose another folder") from None
+    try:
+        with tempfile.TemporaryFile(dir=directory):
+            pass
+    except OSError as error:
+        os.close(lock)
+        raise OSError(f"cannot write to the output folder {directory} (--out): {error.strerror}") from None
+    return lock
+
+
+def _write_all(file: io.FileIO, data: bytes | bytearray) -> None:
+    view = memoryview(data)
+    while view:
+        view = view[file.write(view):]
+
+
 class ShowRecorder:
-    """Appends each frame's pose and each beat; `flush` makes the files describe all of it."""
+    """Claims the output folder for the show's life, then appends each frame's pose and beat.
+
+    Constructing it checks and locks the folder but touches no file in it, so a show that fails
+    to start leaves an earlier show's files as they were; `begin` starts the new files. Every
+    `flush_every` frames the poses are appended, then poses.npy's header counts them, then their
+    beats go to beats.txt: at any moment the header counts no more frames than the file holds and
+    no beat lies past the last counted frame. A write that fails (a full disk) cuts the files back
+    to the last whole flush and raises an OSError that names the file.
+    """
 
     def __init__(self, directory: str | Path, joints: int = 21, flush_every: int = 25) -> None:
         self.directory = Path(directory)
-        try:
-            self.directory.mkdir(parents=True, exist_ok=True)
-            self._poses = open(self.directory / "poses.npy", "wb")
-            self._beats = open(self.directory / "beats.txt", "w")
-        except OSError as error:
-            raise OSError(f"cannot write to output folder {self.directory}: {error.strerror}") from None
+        self._lock: int | None = _claim(self.directory)
         self.joints = joints
         self.flush_every = flush_every
-        self.frames = 0
-        self._poses.write(_npy_header(0, joints))
+        self.frames = 0  # frames on disk (and in the header)
+        self._frame_bytes = joints * 3 * 4
+        self._pending = bytearray()
+        self._pending_beats: list[str] = []
+        self._beat_bytes = 0  # bytes of beats.txt on disk
+        self._poses: io.FileIO | None = None
+        self._beats: io.FileIO | None = None
+
+    def begin(self) -> None:
+        """Start poses.npy and beats.txt (empty); the show is under way."""
+        path = self.directory / "poses.npy"
+        try:
+            self._poses = open(path, "wb", buffering=0)
+            path = self.directory / "beats.txt"
+            self._beats = open(path, "wb", buffering=0)
+            _write_all(self._poses, _npy_header(0, self.joints))
+        except OSError as error:
+            raise OSError(f"cannot write {path}: {error.strerror}") from None
+
+    @property
+    def pending_frames(self) -> int:
+        return len(self._pending) // self._frame_bytes
 
     def process(self, pose: np.ndarray, beat_time: float | None) -> None:
-        self._poses.write(np.ascontiguousarray(pose, dtype="<f4").tobytes())
-        self.frames += 1
+        self._pending += np.ascontiguousarray(pose, dtype="<f4").tobytes()
         if beat_time is not None:
-            self._beats.write(f"{beat_time:.4f}\n")
-        if self.frames % self.flush_every == 0:
+            self._pending_beats.append(f"{beat_time:.4f}\n")
+        if self.pending_frames >= self.flush_every:
             self.flush()
 
     def flush(self, report: dict | None = None) -> None:
-        end = self._poses.tell()
-        self._poses.seek(0)
-        self._poses.write(_npy_header(self.frames, self.joints))
-        self._poses.seek(end)
-        self._poses.flush()
-        self._beats.flush()
+        """Write what is pending (and the report); on failure the files keep the last flush."""
+        if self._poses is not None and self._pending:
+            frames, beats = self.frames + self.pending_frames, "".join(self._pending_beats).encode()
+            path = self.directory / "poses.npy"
+            try:
+                self._poses.seek(0, os.SEEK_END)
+                _write_all(self._poses, self._pending)
+                self._poses.seek(0)
+                _write_all(self._poses, _npy_header(frames, self.joints))
+                path = self.directory / "beats.txt"
+                _write_all(self._beats, beats)
+            except OSError as error:
+                self._cut_back()
+                raise OSError(f"cannot write {path}: {error.strerror}") from None
+            self.frames, self._beat_bytes = frames, self._beat_bytes + len(beats)
+            self._pending.clear()
+            self._pending_beats.clear()
         if report is not None:
             self.write_report(report)
 
+    def _cut_back(self) -> None:
+        """Back to the last whole flush, and drop what was pending (the show is stopping)."""
+        self._pending.clear()
+        self._pending_beats.clear()
+        try:
+            self._poses.truncate(HEADER_BYTES + self.frames * self._frame_bytes)
+            self._poses.seek(0)
+            _write_all(self._poses, _npy_header(self.frames, self.joints))
+            self._beats.truncate(self._beat_bytes)
+            self._beats.seek(0, os.SEEK_END)
+        except OSError:
+            pass  # the files stay as the failed write left them; the error is already on its way
+
     def write_report(self, report: dict) -> None:
+        """Replace report.json atomically (a failed write leaves the previous one)."""
         tmp = self.directory / "report.json.tmp"
-        tmp.write_text(json.dumps(report, indent=2))
-        os.replace(tmp, self.directory / "report.json")
+        try:
+            tmp.write_text(json.dumps(report, indent=2))
+            os.replace(tmp, self.directory / "report.json")
+        except OSError as error:
+            tmp.unlink(missing_ok=True)
+            raise OSError(f"cannot write {self.directory / 'report.json'}: {error.strerror}") from None
 
     def close(self, report: dict | None = None) -> None:
-        if self._poses.closed:
-            return
-        self.flush(report)
-        self._poses.close()
-        self._beats.close()
+        """Flush everything, write the report, and release the folder."""
+        try:
+            self.flush(report)
+        finally:
+            for file in (self._poses, self._beats):
+                if file is not None:
+                    file.close()
+            self._poses = self._beats = None
+            if self._lock is not None:
+                os.close(self._lock)
+                self._lock = None
 
 
 class AudioCapture:

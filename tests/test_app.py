@@ -146,11 +146,12 @@ def test_interrupted_show_leaves_valid_files(tmp_path: Path, groove_file: Path, 
     time.sleep(4.0)  # paced at real time: about 3 s of dance
     process.send_signal(signal.SIGTERM)
     stdout, stderr = process.communicate(timeout=30)
-    assert process.returncode == 0, stderr
+    assert process.returncode == 143, stderr
     poses = np.load(out / "poses.npy")
     assert 25 <= len(poses) < 300
     report = json.loads((out / "report.json").read_text())
-    assert report["frames"] == len(poses)
+    assert report["frames"] == len(poses) and report["ended"] == "interrupted"
+    assert "Traceback" not in stderr and "ended: interrupted" in stdout
 
 
 def test_bad_samples_do_not_stop_the_show(tmp_path: Path, model: Path) -> None:
@@ -192,7 +193,7 @@ def test_control_messages_apply_and_floods_are_counted(tmp_path: Path, groove_fi
     stdout, stderr = process.communicate(timeout=30)
     listener.close()
     messages = listener.messages()
-    assert process.returncode == 0, stderr
+    assert process.returncode == 130, stderr
     styles = [m.args[0] for m in messages if m.address == "/choreo/style"]
     assert styles[0] != "tango" and styles[-1] == "tango"
     control = json.loads((tmp_path / "out" / "report.json").read_text())["control"]
@@ -208,7 +209,11 @@ def test_osc_peer_absent_is_counted(tmp_path: Path, groove_file: Path, model: Pa
                    "--osc", f"127.0.0.1:{dead_port}", "--control-port", "0", "--out", str(tmp_path / "o"))
     assert done.returncode == 0, done.stderr
     osc = json.loads((tmp_path / "o" / "report.json").read_text())["osc"][0]
-    assert osc["packets"] + osc["errors"] >= 300 and osc["refused"] > 0
+    assert osc["packets"] + osc["errors"] >= 300 and osc["refused"] > 0 and osc["no_listener"]
+    # One plain line, not error counts that double the frames (each refusal is reported on the next send).
+    line = f"OSC 127.0.0.1:{dead_port}: no one is listening there"
+    assert [ln.strip() for ln in done.stdout.splitlines() if "OSC" in ln] == [line + " (start the receiver, or --osc none)"]
+    assert "refused" not in done.stdout and "errors" not in done.stdout
 
 
 def test_capture_device_lost_and_back(tmp_path: Path, model: Path) -> None:
@@ -234,7 +239,7 @@ def test_capture_device_lost_and_back(tmp_path: Path, model: Path) -> None:
         process.send_signal(signal.SIGINT)
         stdout, stderr = process.communicate(timeout=30)
         server.stop()
-    assert process.returncode == 0, stderr
+    assert process.returncode == 130, stderr
     report = json.loads((out / "report.json").read_text())
     health = report["input_health"]
     assert health["dropouts"] >= 1 and health["reconnects"] >= 1

@@ -2,8 +2,10 @@
 from __future__ import annotations
 
 import math
+import os
 import struct
 import subprocess
+import tempfile
 import zlib
 from collections.abc import Sequence
 from pathlib import Path
@@ -34,6 +36,29 @@ def write_png(path: str | Path, image: np.ndarray) -> None:
     png = (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", header)
            + chunk(b"IDAT", zlib.compress(rows.tobytes(), 6)) + chunk(b"IEND", b""))
     Path(path).write_bytes(png)
+
+
+VIDEO_SUFFIXES = (".mp4", ".mov")  # the MP4 family: H.264 + AAC, moov atom at the front
+
+
+def check_video_path(path: str | Path) -> None:
+    """Fails with one line (OSError or ValueError) unless a video can be written at `path`, so a
+    show that would end in a failed render is refused before it starts."""
+    path = Path(path)
+    if path.suffix.lower() not in VIDEO_SUFFIXES:
+        raise ValueError(f"{path}: the video must be an {' or '.join(VIDEO_SUFFIXES)} file")
+    if path.is_dir():
+        raise ValueError(f"{path} is a folder, not a video file")
+    folder = path.parent
+    if not folder.is_dir():
+        raise OSError(f"cannot write {path}: the folder {folder} does not exist")
+    try:
+        with tempfile.TemporaryFile(dir=folder):
+            pass
+    except OSError as error:
+        raise OSError(f"cannot write {path}: {error.strerror}") from None
+    if path.exists() and not os.access(path, os.W_OK):
+        raise OSError(f"cannot write {path}: permission denied")
 
 
 class Mp4Writer:
