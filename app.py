@@ -7,12 +7,25 @@ renders a video; it sends OSC to 127.0.0.1:9000 and prints a summary.
 
 from __future__ import annotations
 
+import signal
+import sys
+
+
+def _interrupted_while_starting(signum: int, _frame: object) -> None:
+    """A stop signal before main() takes over: nothing is open yet, so end quietly."""
+    print("choreo: interrupted", file=sys.stderr)
+    raise SystemExit(128 + signum)
+
+
+if __name__ == "__main__":  # first, before the slow imports (main() installs its own handler)
+    signal.signal(signal.SIGINT, _interrupted_while_starting)
+    signal.signal(signal.SIGTERM, _interrupted_while_starting)
+
+# The rest after the handlers, on purpose: importing takes a noticeable part of a second.
 import argparse
 import json
 import math
 import os
-import signal
-import sys
 import tempfile
 import threading
 import time

@@ -11,6 +11,7 @@ the video can carry the sound it was danced to.
 
 from __future__ import annotations
 
+import errno
 import fcntl
 import io
 import json
@@ -57,10 +58,10 @@ def _claim(directory: Path) -> int:
     return lock
 
 
-def _write_all(file: io.FileIO, data: bytes | bytearray) -> None:
-    view = memoryview(data)
-    while view:
-        view = view[file.write(view):]
+def _write_all(file: io.FileIO, data: bytes) -> None:
+    done = 0
+    while done < len(data):  # an unbuffered write may take only part of it
+        done += file.write(data[done:])
 
 
 class ShowRecorder:
@@ -116,7 +117,7 @@ class ShowRecorder:
             path = self.directory / "poses.npy"
             try:
                 self._poses.seek(0, os.SEEK_END)
-                _write_all(self._poses, self._pending)
+                _write_all(self._poses, bytes(self._pending))
                 self._poses.seek(0)
                 _write_all(self._poses, _npy_header(frames, self.joints))
                 path = self.directory / "beats.txt"
@@ -144,27 +145,44 @@ class ShowRecorder:
             pass  # the files stay as the failed write left them; the error is already on its way
 
     def write_report(self, report: dict) -> None:
-        """Replace report.json atomically (a failed write leaves the previous one)."""
-        tmp = self.directory / "report.json.tmp"
+        """Replace report.json atomically. On a full disk, where the new copy has no room, the
+        report is rewritten in place instead (in the space the previous one holds)."""
+        path, tmp = self.directory / "report.json", self.directory / "report.json.tmp"
+        text = json.dumps(report, indent=2).encode()
         try:
-            tmp.write_text(json.dumps(report, indent=2))
-            os.replace(tmp, self.directory / "report.json")
+            tmp.write_bytes(text)
+            os.replace(tmp, path)
         except OSError as error:
             tmp.unlink(missing_ok=True)
-            raise OSError(f"cannot write {self.directory / 'report.json'}: {error.strerror}") from None
+            if error.errno not in (errno.ENOSPC, errno.EDQUOT) or not path.is_file():
+                raise OSError(f"cannot write {path}: {error.strerror}") from None
+            try:
+                with open(path, "r+b") as file:
+                    file.write(text)
+                    file.truncate()
+            except OSError as again:
+                raise OSError(f"cannot write {path}: {again.strerror}") from None
 
     def close(self, report: dict | None = None) -> None:
-        """Flush everything, write the report, and release the folder."""
+        """Flush everything, write the report (with the frames poses.npy holds), release the folder."""
         try:
-            self.flush(report)
+            self.flush()
         finally:
-            for file in (self._poses, self._beats):
-                if file is not None:
-                    file.close()
-            self._poses = self._beats = None
-            if self._lock is not None:
-                os.close(self._lock)
-                self._lock = None
+            try:
+                if report is not None:
+                    self.write_report({**report, "poses_frames": self.frames})
+            finally:
+                self._release()
+
+    def _release(self) -> None:
+        """Close the files and unlock the folder."""
+        for file in (self._poses, self._beats):
+            if file is not None:
+                file.close()
+        self._poses = self._beats = None
+        if self._lock is not None:
+            os.close(self._lock)
+            self._lock = None
 
 
 class AudioCapture:
