@@ -129,3 +129,22 @@ def demo_groove_wav(sample_rate: int = 44100, seconds: float = 60.0, seed: int =
     buffer.seek(0)
     buffer.name = "demo-groove.wav"
     return buffer
+
+
+def main(argv: list[str] | None = None) -> int:
+    """`python -m realtime.groove OUT.wav --seconds S`: the demo groove as a file (to listen to, or
+    to measure a long replay with; written a chunk at a time)."""
+    import argparse
+
+    parser = argparse.ArgumentParser(prog="python -m realtime.groove", description=main.__doc__.splitlines()[0])
+    parser.add_argument("out", type=Path)
+    parser.add_argument("--seconds", type=float, default=60.0)
+    parser.add_argument("--sample-rate", type=int, default=44100)
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args(argv)
+    DemoGroove(args.sample_rate, args.seconds, args.seed).write_wav(args.out)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
