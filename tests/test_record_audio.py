@@ -112,7 +112,7 @@ def test_live_recording_carries_the_captured_audio(jack_server, tmp_path: Path) 
     finally:
         show.send_signal(signal.SIGINT)
         stdout, stderr = show.communicate(timeout=180)
-    assert show.returncode == 0, stderr
+    assert show.returncode == 130, stderr  # stopped by Ctrl-C, outputs finished
     info = probe(video)
     assert re.search(r"Stream #0:\d.*: Audio: aac", info), info
     heard = decoded_audio(video, RATE)
