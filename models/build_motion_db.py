@@ -17,13 +17,16 @@ import numpy as np
 from models.data import (FPS, STYLES, DataMissing, data_hash, fit_skeleton, git_revision, load_dances,
                          normalisation, resolve_data_dir)
 from realtime.dance.motion_db import (DEFAULT_DATABASE, FEATURE_DIMS, MATCH_FEATURES, MotionDatabase,
-                                      MusicSummary, body_joints, foot_contacts, future_trajectory,
+                                      MusicSummary, body_joints, foot_contacts, future_trajectory, grounded,
                                       match_vector)
 from realtime.pose import heading
 
 
-def build(root: Path) -> MotionDatabase:
+def build(root: Path, ids: list[str] | None = None) -> MotionDatabase:
+    """The database of the train split (or of the given train dances)."""
     train = load_dances(root, "train")
+    if ids is not None:
+        train = [d for d in train if d.id in ids]
     skeleton = fit_skeleton(root, train)
     pose_mean, pose_std, _, _ = normalisation(train)
     features, contacts, trajectory, dance_of_frame = [], [], [], []
@@ -32,6 +35,7 @@ def build(root: Path) -> MotionDatabase:
     offset = 0
     for index, dance in enumerate(train):
         frames = dance.frames
+        dance.features = grounded(dance.features, dance.positions, skeleton)
         features.append(dance.features)
         contacts.append(foot_contacts(dance.positions))
         trajectory.append(future_trajectory(dance.positions.astype(np.float64),

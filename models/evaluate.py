@@ -24,6 +24,7 @@ import sys
 import tempfile
 import time
 from dataclasses import dataclass, field
+from dataclasses import fields as dataclass_fields
 from pathlib import Path
 
 import numpy as np
@@ -33,6 +34,7 @@ from models import metrics as M
 from models.data import DataMissing, load_dances, resolve_data_dir
 from models.generate import dance_to_audio
 from realtime.dance import DEFAULT_MODEL, DanceModelError, DanceRuntime
+from realtime.dance.matcher import MatchWeights
 from realtime.pose import decode, rotation_y
 
 FPS = 25
@@ -63,6 +65,11 @@ def summarise(dances: list[dict], reference_k: np.ndarray, reference_g: np.ndarr
         "freeze_rate": per(lambda d: M.freeze_rate(d["positions"])),
         "mean_joint_speed": per(lambda d: float(M.mean_joint_speed(d["positions"]).mean())),
         "limb_speed": per(lambda d: M.limb_speed(d["positions"])),
+        "hand_speed": per(lambda d: M.hand_speed(d["positions"])),
+        "feet_off_floor": per(lambda d: M.feet_off_floor(d["positions"])),
+        "peak_acceleration": per(lambda d: M.peak_acceleration(d["positions"])),
+        "longest_copy_s": max([c for c in (d.get("longest_copy_s", float("nan")) for d in dances)
+                               if np.isfinite(c)], default=float("nan")),
         "acf_period_beats_median": float(np.median(periods)) if len(periods) else float("nan"),
         "acf_period_near_integer_beats": float(np.mean(np.abs(periods - np.round(periods)) < 0.15))
         if len(periods) else float("nan"),
@@ -126,6 +133,8 @@ class Candidate:
     output_smoothing: bool = True
     beat_accent: bool = True
     foot_pin: bool = True
+    motion: str = "matched"
+    weights: MatchWeights = MatchWeights()
     _runtimes: dict = field(default_factory=dict)
 
     @classmethod
@@ -136,12 +145,17 @@ class Candidate:
             temperature = float(temp) if temp else None
         except ValueError:
             raise DanceModelError(f"bad temperature in model spec {spec!r} (use PATH@0.7)") from None
-        unknown = set(flags) - {"iid", "noguard", "raw", "noaccent", "nopin"}
+        terms = [f.name for f in dataclass_fields(MatchWeights)]
+        known = ["gen", "iid", "noguard", "raw", "noaccent", "nopin"] + [f"no{t}" for t in terms]
+        unknown = set(flags) - set(known)
         if unknown:
             raise DanceModelError(f"bad option {sorted(unknown)[0]!r} in model spec {spec!r} "
-                                  f"(known: iid, noguard, raw, noaccent, nopin)")
+                                  f"(known: {', '.join(known)})")
         smooth, guard, output = "iid" not in flags, "noguard" not in flags, "raw" not in flags
         accent, pin = "noaccent" not in flags, "nopin" not in flags
+        motion = "generated" if "gen" in flags else "matched"
+        weights = MatchWeights().without(*[t for t in terms if f"no{t}" in flags])
+        extra = (motion, weights)
         path = Path(path_text)
         if path.suffix == ".json":
             try:
@@ -151,8 +165,8 @@ class Candidate:
             if data.get("format") != STYLE_SET_FORMAT:
                 raise DanceModelError(f"{path} is not a {STYLE_SET_FORMAT} file")
             return cls(spec, {k: path.parent / v for k, v in data["models"].items()}, temperature,
-                       smooth, guard, output, accent, pin)
-        return cls(spec, {"*": path}, temperature, smooth, guard, output, accent, pin)
+                       smooth, guard, output, accent, pin, *extra)
+        return cls(spec, {"*": path}, temperature, smooth, guard, output, accent, pin, *extra)
 
     @property
     def label(self) -> str:
@@ -161,7 +175,10 @@ class Candidate:
         return name + (f" T={first.temperature:g}" if first.temperature is not None else "") + \
             ("" if self.smooth else " iid noise") + ("" if self.guard else " no stall guard") + \
             ("" if self.output_smoothing else " unsmoothed") + ("" if self.beat_accent else " no accent") + \
-            ("" if self.foot_pin else " no foot pin")
+            ("" if self.foot_pin else " no foot pin") + \
+            (" matched" + "".join(f" no {f.name}" for f in dataclass_fields(MatchWeights)
+                                  if getattr(self.weights, f.name) == 0)
+             if self.motion == "matched" else " generative")
 
     @property
     def default_path(self) -> Path:
@@ -175,37 +192,58 @@ class Candidate:
                                                smooth=self.smooth, stall_guard=self.guard,
                                                output_smoothing=self.output_smoothing,
                                                beat_accent=self.beat_accent,
-                                               foot_pin=self.foot_pin)
+                                               foot_pin=self.foot_pin, motion=self.motion,
+                                               match_weights=self.weights)
         return self._runtimes[key]
 
 
-def generate_rows(candidate: Candidate, items, seeds: list[int]) -> dict[str, list[dict]]:
-    """items: dicts with audio, beats, style, frames. Rows: the model with each anchor mode, and
-    with bank anchors fed the next item's song (scored against this item's beats). Every item is
-    danced once per seed and a row pools them: FID over a few clips moves a lot between seeds."""
+def longest_copy_s(sources: list[tuple[int, float]]) -> float:
+    """Longest stretch, in seconds, over which the matcher played one training dance straight on
+    (each frame 0..3 database frames after the one before, in the same dance)."""
+    best = run = 0
+    for (dance, x), (dance_before, x_before) in zip(sources[1:], sources[:-1]):
+        run = run + 1 if dance == dance_before and 0.0 < x - x_before < 3.0 else 0
+        best = max(best, run)
+    return (best + 1) / FPS if sources else float("nan")
+
+
+def generate_rows(candidate: Candidate, items, seeds: list[int], style_choice: str | None) -> dict[str, list[dict]]:
+    """items: dicts with audio, beats, style, frames. Rows: matched, the model fed the next item's
+    song (scored against this item's beats: the control that shows the dance follows the music);
+    the generative path adds its other anchor modes. `style_choice` None = the show's default
+    style, "given" = the item's own style. Every item is danced once per seed and a row pools
+    them: FID over a few clips moves a lot between seeds."""
     rows: dict[str, list[dict]] = {}
     label = candidate.label
     for seed in seeds:
         for i, item in enumerate(items):
             other = items[(i + 1) % len(items)]
+            style = item["style"] if style_choice == "given" else style_choice
             runtime = lambda mode: candidate.runtime(mode, item["style"])
-            plan = [(f"{label} (bank anchors)", runtime("bank"), item["audio"]),
-                    (f"{label} (generated anchors)", runtime("generated"), item["audio"]),
-                    (f"{label}, no anchors", runtime("off"), item["audio"]),
-                    (f"{label} fed another song", runtime("bank"), other["audio"])]
+            if candidate.motion == "matched":
+                plan = [(label, runtime("bank"), item["audio"]),
+                        (f"{label} fed another song", runtime("bank"), other["audio"])]
+            else:
+                plan = [(f"{label} (bank anchors)", runtime("bank"), item["audio"]),
+                        (f"{label} (generated anchors)", runtime("generated"), item["audio"]),
+                        (f"{label}, no anchors", runtime("off"), item["audio"]),
+                        (f"{label} fed another song", runtime("bank"), other["audio"])]
             for name, runtime_, audio in plan:
-                poses, _ = dance_to_audio(audio, runtime_, item["style"], seed,
-                                          max_frames=item["frames"])
+                sources: list = []
+                poses, _ = dance_to_audio(audio, runtime_, style, seed, max_frames=item["frames"],
+                                          sources=sources)
                 repeat = 1
                 while 0 < len(poses) < item["frames"]:  # a shorter other song: dance it again, looped
-                    more, _ = dance_to_audio(audio, runtime_, item["style"], seed + repeat,
+                    more, _ = dance_to_audio(audio, runtime_, style, seed + repeat,
                                              max_frames=item["frames"] - len(poses))
                     if not len(more):
                         break
                     more[..., [0, 2]] += poses[-1:, :1, [0, 2]] - more[:1, :1, [0, 2]]
                     poses = np.concatenate([poses, more])
                     repeat += 1
-                rows.setdefault(name, []).append({"positions": poses, "beats": item["beats"]})
+                rows.setdefault(name, []).append(
+                    {"positions": poses, "beats": item["beats"],
+                     "longest_copy_s": longest_copy_s(sources) if sources else float("nan")})
     return rows
 
 
@@ -225,7 +263,8 @@ def long_run(runtime, audio_paths: list[Path], minutes: float, style: str, seed:
         path = Path(tmp) / "long.wav"
         sf.write(str(path), song, rate)
         began = time.time()
-        poses, fired = dance_to_audio(path, runtime, style, seed)
+        sources: list = []
+        poses, fired = dance_to_audio(path, runtime, style, seed, sources=sources)
         seconds = time.time() - began
     minute = 60 * FPS
     body = M.body_frame(poses)
@@ -241,6 +280,9 @@ def long_run(runtime, audio_paths: list[Path], minutes: float, style: str, seed:
             "motion_energy_per_minute_m_per_s": [round(e, 4) for e in energy],
             "energy_last_over_first": round(energy[-1] / energy[0], 3) if energy and energy[0] else None,
             "freeze_rate": M.freeze_rate(poses), "beats_fired": len(fired),
+            "longest_copy_s": longest_copy_s(sources) if sources else None,
+            "clip_switches": runtime.matcher.switches if runtime.matcher is not None else None,
+            "style": style or "the show's default",
             "generation_wall_s": round(seconds, 1)}
 
 
@@ -262,10 +304,12 @@ count."""
 
 def markdown_table(rows: dict[str, dict], title: str) -> str:
     cols = ["FID_k", "FID_g", "Div_k", "Div_g", "BAS", "BAS_half_beat_shift", "PFC", "foot_skating",
-            "bone_length_error", "freeze_rate", "mean_joint_speed", "limb_speed", "acf_period_beats_median",
+            "feet_off_floor", "peak_acceleration", "bone_length_error", "freeze_rate", "mean_joint_speed",
+            "limb_speed", "hand_speed", "longest_copy_s", "acf_period_beats_median",
             "acf_period_near_integer_beats"]
-    heads = ["FID_k", "FID_g", "Div_k", "Div_g", "BAS", "BAS ½-beat", "PFC", "skate", "bone err",
-             "freeze", "speed m/s", "limb speed m/s", "ACF period (beats)", "ACF ≈ int"]
+    heads = ["FID_k", "FID_g", "Div_k", "Div_g", "BAS", "BAS ½-beat", "PFC", "skate", "feet up",
+             "peak acc m/s²", "bone err", "freeze", "speed m/s", "limb speed m/s", "hand speed m/s",
+             "longest copy s", "ACF period (beats)", "ACF ≈ int"]
     lines = [f"**{title}**", "", "| row | " + " | ".join(heads) + " |",
              "|---|" + "---|" * len(heads)]
     for name, values in rows.items():
@@ -297,7 +341,8 @@ def facts_table(facts: list[dict]) -> str:
 
 
 def long_run_line(label: str, lr: dict) -> str:
-    return (f"**Long run, {label}**: {lr['minutes']} min in one stream (valid songs looped, waltz): "
+    return (f"**Long run, {label}**: {lr['minutes']} min in one stream (valid songs looped, style "
+            f"{lr['style']}): longest copy {lr['longest_copy_s']} s, clip switches {lr['clip_switches']}, "
             f"finite {lr['finite']}, recoveries {lr['recoveries']}, stall kicks {lr['stall_kicks']}, "
             f"max joint distance from pelvis "
             f"{lr['max_joint_distance_from_pelvis_m']:.2f} m, pelvis height "
@@ -313,7 +358,11 @@ def main(argv=None) -> int:
                    help="model SPEC (PATH.onnx, PATH.onnx@TEMPERATURE or a per-style set JSON); "
                         f"repeat to compare side by side (default {DEFAULT_MODEL.name})")
     p.add_argument("--data", default=None)
-    p.add_argument("--audio-dir", default=None, help="extra folder of audio (beats from *.beats)")
+    p.add_argument("--audio-dir", action="append", default=[],
+                   help="extra folder of audio (beats from *.beats); repeat for several")
+    p.add_argument("--style", default=None,
+                   help="the style every row dances: the show's default (no --style), 'given' (each "
+                        "valid dance's own style; styles cycled over an audio folder) or a style/blend")
     p.add_argument("--long-minutes", type=float, default=10.0)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--seeds", type=int, default=1,
@@ -341,7 +390,7 @@ def main(argv=None) -> int:
     rng = np.random.default_rng(args.seed)
     seeds = list(range(args.seed, args.seed + args.seeds))
     began = time.time()
-    results: dict = {"models": specs, "command": "python -m models.evaluate " + " ".join(
+    results: dict = {"models": specs, "style": args.style or "the show's default", "command": "python -m models.evaluate " + " ".join(
         sys.argv[1:] if argv is None else argv), "fps": FPS, "clip_seconds": 20.0, "sets": {}}
 
     # -- valid split -----------------------------------------------------------------------------
@@ -359,15 +408,14 @@ def main(argv=None) -> int:
             "nearest-neighbour retrieval by music": [
                 {"positions": retrieval_dance(d.mel, d.style, train), "beats": d.beats} for d in valid]}
     for candidate in candidates:
-        rows.update(generate_rows(candidate, items, seeds))
+        rows.update(generate_rows(candidate, items, seeds, args.style))
     table = {name: summarise(dances, ref_k, ref_g, skeleton) for name, dances in rows.items()}
     results["sets"]["valid"] = {"reference": "valid ground-truth clips", "rows": table}
     markdown = [markdown_table(table, f"Valid split ({len(valid)} dances, {len(ref_clips)} clips of "
                                       f"20 s; FID reference = valid ground truth)")]
 
     # -- any folder of audio -----------------------------------------------------------------------
-    if args.audio_dir:
-        folder = Path(args.audio_dir)
+    for folder in map(Path, args.audio_dir):
         files = sorted(f for f in folder.iterdir() if f.suffix.lower() in AUDIO_SUFFIXES)
         train_clips = [c for d in train for c in M.clips(d.positions)]
         tr_k = np.stack([M.kinetic_features(c) for c in train_clips])
@@ -387,12 +435,12 @@ def main(argv=None) -> int:
                            {"positions": mean_pose_dance(train, skeleton, it["frames"], rng),
                             "beats": it["beats"]} for it in items]}
         for candidate in candidates:
-            folder_rows.update(generate_rows(candidate, items, seeds))
+            folder_rows.update(generate_rows(candidate, items, seeds, args.style))
         folder_table = {n: summarise(d, tr_k, tr_g, skeleton) for n, d in folder_rows.items()}
         results["sets"][str(folder)] = {"reference": "train ground-truth clips",
                                         "styles": "cycled over files", "rows": folder_table}
         markdown.append(markdown_table(folder_table, f"{folder.name} ({len(items)} songs the model "
-                                       f"never heard, styles cycled; FID reference = train clips)"))
+                                       f"never heard{', styles cycled' if args.style == 'given' else ''}; FID reference = train clips)"))
 
     # -- long run + cost per model ---------------------------------------------------------------
     from realtime.dance.bench import run as bench
@@ -403,11 +451,12 @@ def main(argv=None) -> int:
         entry: dict = {}
         if args.long_minutes > 0:
             runtime = candidate.runtime("bank", "waltz")
-            runtime.recoveries = runtime.kicks = 0
-            entry["long_run"] = long_run(runtime, valid_audio, args.long_minutes, "waltz", args.seed)
+            runtime.planner.recoveries = runtime.planner.kicks = 0
+            style = "waltz" if args.style == "given" else args.style
+            entry["long_run"] = long_run(runtime, valid_audio, args.long_minutes, style, args.seed)
             markdown.append(long_run_line(candidate.label, entry["long_run"]))
         entry["bench"] = bench(quick=False, model_path=candidate.default_path,
-                               temperature=candidate.temperature)
+                               temperature=candidate.temperature, motion=candidate.motion)
         entry["facts"] = model_facts(candidate, entry["bench"])
         facts.append(entry["facts"])
         results["per_model"][candidate.label] = entry

@@ -1,7 +1,7 @@
 """Dance to an audio file through exactly the live path.
 
 `python -m models.generate AUDIO --out poses.npy [--model models/lstm_mdn.onnx --style waltz|cha-cha=0.5,waltz=0.5
- --seed 0 --fps 25 --anchors bank|generated|off --temperature T]`
+ --seed 0 --fps 25 --motion matched|generated --anchors bank|generated|off --temperature T]`
 
 FileSource (realtime=False) -> the show's Engine (StreamingMel + BeatTracker -> BeatClock ->
 DanceRuntime), one pose per video frame from t = 0: float32 [frames, 21, 3], metres, y up, skeleton.json joint order.
@@ -24,8 +24,10 @@ from realtime.engine import Engine, ShowFrame
 class _PoseCollector:
     """Engine sink keeping the poses (up to `limit`) and the frames on which a beat fired."""
 
-    def __init__(self, limit: int | None, stop) -> None:
+    def __init__(self, limit: int | None, stop, runtime: DanceRuntime, sources: list | None) -> None:
         self.limit, self._stop = limit, stop
+        self._matcher = runtime.matcher if sources is not None else None
+        self.sources = sources
         self.poses: list[np.ndarray] = []
         self.fired: list[int] = []
 
@@ -35,18 +37,22 @@ class _PoseCollector:
         if frame.beat_index is not None:
             self.fired.append(frame.index)
         self.poses.append(frame.pose)
+        if self._matcher is not None:
+            self.sources.append(self._matcher.source)
         if self.limit is not None and len(self.poses) >= self.limit:
             self._stop()
 
 
 def dance_to_audio(audio: str | Path, runtime: DanceRuntime, style, seed: int = 0,
-                   block_size: int = FileSource.FAST_BLOCK, max_frames: int | None = None) -> tuple[np.ndarray, list]:
+                   block_size: int = FileSource.FAST_BLOCK, max_frames: int | None = None,
+                   sources: list | None = None) -> tuple[np.ndarray, list]:
     """Poses [frames, 21, 3] and the frames on which the online tracker fired a beat, danced by
-    the show's own engine (the one pipeline), as fast as it goes."""
+    the show's own engine (the one pipeline), as fast as it goes. `sources`, if given, receives
+    per frame the (training dance, database frame) the matcher played."""
     source = FileSource(audio, block_size=block_size, realtime=False)
     runtime.reset(seed)
     engine = Engine(source, runtime, fps=runtime.meta["fps"], style=style)
-    collector = _PoseCollector(max_frames, engine.stop)
+    collector = _PoseCollector(max_frames, engine.stop, runtime, sources)
     engine.sinks.append(collector)
     try:
         engine.run()
@@ -67,12 +73,16 @@ def main(argv=None) -> int:
     p.add_argument("--temperature", type=float, default=None,
                    help="sampling temperature of a sampling model (default: the model's own)")
     p.add_argument("--fps", type=int, default=25)
+    p.add_argument("--motion", default=None, choices=["matched", "generated"],
+                   help="captured motion chosen live by the matcher (default where the motion "
+                        "database is shipped), or the network's own poses")
     p.add_argument("--anchors", default="bank", choices=["bank", "generated", "off"],
                    help="beat-pose anchors: snapped to real key poses (default), the raw generator "
                         "proposal, or none (ablations)")
     args = p.parse_args(argv)
     try:
         runtime = DanceRuntime(args.model, fps=args.fps, anchor_mode=args.anchors, seed=args.seed,
+                               motion=args.motion,
                                temperature=args.temperature)
         poses, fired = dance_to_audio(args.audio, runtime, args.style, args.seed)
     except (DanceModelError, AudioInputError, ValueError) as error:

@@ -215,6 +215,31 @@ def limb_speed(positions: np.ndarray, fps: int = FPS) -> float:
     return float(np.linalg.norm(np.diff(relative, axis=0), axis=-1).mean() * fps)
 
 
+def hand_speed(positions: np.ndarray, fps: int = FPS) -> float:
+    """Mean speed of the two hands relative to the pelvis, m/s (NaN for fewer than two frames)."""
+    if len(positions) < 2:
+        return float("nan")
+    hands = positions[:, [J["L_hand"], J["R_hand"]]] - positions[:, :1]
+    return float(np.linalg.norm(np.diff(hands, axis=0), axis=-1).mean() * fps)
+
+
+def feet_off_floor(positions: np.ndarray, height: float = 0.15) -> float:
+    """Fraction of frames with both feet (each its lowest of ankle, heel, toe) more than `height`
+    m up: a real dancer always has a foot near the floor; a hovering one does not."""
+    left = positions[:, [J["L_ankle"], J["L_heel"], J["L_toe"]], 1].min(1)
+    right = positions[:, [J["R_ankle"], J["R_heel"], J["R_toe"]], 1].min(1)
+    return float(((left > height) & (right > height)).mean()) if len(positions) else float("nan")
+
+
+def peak_acceleration(positions: np.ndarray, fps: int = FPS, percentile: float = 99.9) -> float:
+    """The 99.9th percentile of joint acceleration magnitudes, m/s^2: pops at clip joins show here
+    (NaN for fewer than three frames)."""
+    if len(positions) < 3:
+        return float("nan")
+    acceleration = np.linalg.norm(np.diff(positions, 2, axis=0), axis=-1) * fps ** 2
+    return float(np.percentile(acceleration, percentile))
+
+
 def freeze_rate(positions: np.ndarray, fps: int = FPS, window_s: float = 2.0,
                 threshold: float = 0.01) -> float:
     """Fraction of 2 s windows whose mean joint speed is below 1 cm/s."""

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import resource
 import time
 from pathlib import Path
 
@@ -24,8 +25,10 @@ def _percentiles(samples: list[float]) -> dict:
     return {"median_ms": round(float(np.median(ms)), 4), "p99_ms": round(float(np.percentile(ms, 99)), 4)}
 
 
-def run(quick: bool = True, model_path: Path = DEFAULT_MODEL, temperature: float | None = None) -> dict:
-    runtime = DanceRuntime(model_path, temperature=temperature)
+def run(quick: bool = True, model_path: Path = DEFAULT_MODEL, temperature: float | None = None,
+        motion: str | None = None) -> dict:
+    """The whole step (planner, matcher and its search, output stages) back to back."""
+    runtime = DanceRuntime(model_path, temperature=temperature, motion=motion)
     rng = np.random.default_rng(0)
     frames = 300 if quick else 3000
     mel = rng.normal(-3.0, 2.0, (frames, 80)).astype(np.float32)
@@ -42,8 +45,10 @@ def run(quick: bool = True, model_path: Path = DEFAULT_MODEL, temperature: float
         began = time.perf_counter()
         pin.process(pose)
         pin_times.append(time.perf_counter() - began)
-    result = {"model": model_path.name, "frames": frames,
+    result = {"model": model_path.name, "motion": runtime.motion, "frames": frames,
               "step": _percentiles(step_times[10:]),
+              "clip_switches": runtime.matcher.switches if runtime.matcher is not None else None,
+              "max_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
               "foot_pin_us": round(float(np.median(pin_times)) * 1e6, 1),
               "receptive_field_frames": runtime.meta["receptive_field_frames"],
               "parameters": runtime.meta["parameters"]}
@@ -80,4 +85,8 @@ if __name__ == "__main__":
     parser = argparse.ArgumentParser(prog="python -m realtime.dance.bench", description=__doc__.splitlines()[0])
     parser.add_argument("--model", type=Path, default=DEFAULT_MODEL, help="step model (.onnx; its "
                         "_window.onnx beside it, if exported, is the recompute baseline)")
-    print(json.dumps(run(quick=False, model_path=parser.parse_args().model)))
+    parser.add_argument("--motion", choices=["matched", "generated"], default=None,
+                        help="captured motion chosen by the matcher, or the network's own poses "
+                             "(default: matched where the motion database is shipped)")
+    args = parser.parse_args()
+    print(json.dumps(run(quick=False, model_path=args.model, motion=args.motion)))

@@ -8,6 +8,7 @@ corrections at up to CATCH_UP x the nominal rate instead of jumping. When a clip
 when a control changes) the next one is chosen by a cost whose terms are in `MatchWeights`:
 
 - continuity: the pose and velocity now against the candidate's start (feet, hands, root motion);
+- continuation: a bonus for playing on the clip that follows in the same dance (fewer switches);
 - planner: the network's proposed pose for the next beat against where the candidate goes;
 - style: the style weights (a candidate of a style with weight 0 pays the whole term);
 - music: what the music has sounded like lately against what was heard at the candidate;
@@ -48,6 +49,7 @@ class MatchWeights:
     """The weight of each cost term (ablations set one to 0)."""
 
     continuity: float = 1.0
+    continuation: float = 0.5
     planner: float = 1.0
     style: float = 10.0
     music: float = 0.2
@@ -125,8 +127,10 @@ class MotionMatcher:
 
     # -- choosing ---------------------------------------------------------------------------------
     def costs(self, style: np.ndarray, energy: float, music: np.ndarray | None,
-              proposal: np.ndarray | None, period_s: float) -> tuple[np.ndarray, np.ndarray]:
-        """Cost of every clip (inf = not allowed) and the metrical level each would play at."""
+              proposal: np.ndarray | None, period_s: float,
+              natural: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Cost of every clip (inf = not allowed) and the metrical level each would play at;
+        `natural`, the clip that plays on without a switch, is exempt from the reuse window."""
         w = self.weights
         wanted = -(self._log_period - math.log(period_s))          # log of clip beats per live beat
         levels = np.log(LEVELS)
@@ -149,20 +153,29 @@ class MotionMatcher:
             cost += w.jitter * self._rng.random(len(cost))
         allowed = self.db.has_next & (warp <= math.log(TEMPO_RANGE))
         recent = self._last_used > self.frame - REUSE_WINDOW_S * self.fps
+        if natural is not None:
+            recent[natural] = False
         if (allowed & ~recent).any():
             allowed &= ~recent
         if not allowed.any():
             allowed = self.db.has_next.copy()
         return np.where(allowed, cost, np.inf), np.exp(level)
 
-    def _continuation(self) -> int | None:
+    def _continuation(self, mid_clip: bool = False) -> int | None:
+        """The clip that plays on without a switch: this one mid-clip, else the next in its dance."""
+        if mid_clip:
+            return self.clip
         nxt = None if self.clip is None else self.clip + 1
         return nxt if nxt is not None and self.db.has_next[self.clip] and \
             self.db.beat_dance[nxt] == self.db.beat_dance[self.clip] else None
 
-    def _choose(self, style, energy, music, proposal, period_s) -> tuple[int, float]:
-        cost, levels = self.costs(style, energy, music, proposal, period_s)
-        natural = self._continuation()
+    def _choose(self, style, energy, music, proposal, period_s,
+                mid_clip: bool = False) -> tuple[int, float]:
+        natural = self._continuation(mid_clip)
+        cost, levels = self.costs(style, energy, music, proposal, period_s,
+                                  natural if mid_clip else None)
+        if natural is not None:
+            cost[natural] -= self.weights.continuation
         if natural is not None and self._run_frames >= (MAX_VERBATIM_S - 2 * period_s) * self.fps:
             # enough of this dance straight: bar the continuation, its neighbourhood, its copies
             x = self._frames[natural]
@@ -175,9 +188,12 @@ class MotionMatcher:
         pick = int(np.argmin(cost))
         return pick, float(levels[pick])
 
-    def _enter(self, clip: int, level: float, u: float, advance: float) -> None:
+    def _enter(self, clip: int, level: float, u: float, advance: float, mid_clip: bool = False) -> None:
         """Switch to `clip` at position u (the old clip's motion continues into the offset)."""
-        natural = clip == self._continuation()
+        natural = clip == self._continuation(mid_clip)
+        if natural and mid_clip:
+            self._u = u  # the clip playing won: nothing changes
+            return
         if self._out is not None and not natural:
             old_x = self._position(self.clip, min(self._u, 1.0))
             old_next = min(old_x + advance, float(self._dance_end[self.db.beat_dance[self.clip]] - 1))
@@ -187,8 +203,10 @@ class MotionMatcher:
             self._offset.switch(old, new, old - self._shown(old_x, advance),
                                 self._shown(new_next, advance) - new)
             self.switches += 1
+        playing_on = self._continuation(mid_clip)
+        playing_on = self.clip if playing_on is None else playing_on
         duplicate = self.clip is not None and not natural and \
-            np.abs(self._next_z[clip] - self._next_z[self._continuation() or self.clip]).mean() < DUPLICATE_Z
+            np.abs(self._next_z[clip] - self._next_z[playing_on]).mean() < DUPLICATE_Z
         if not (natural or duplicate):
             self._run_frames = 0
         self.clip, self._level, self._u = clip, level, u
@@ -207,7 +225,8 @@ class MotionMatcher:
             self._enter(clip, level, (phase * level) % 1.0, 1.0)
             self._decided_style, self._decided_energy = np.array(style, np.float64), energy
         else:
-            self._live += phase - self._phase + (1.0 if fired else 0.0)
+            change = phase - self._phase  # unwrapped: a fall of over half a beat is the next beat
+            self._live += change + 1.0 if change < -0.5 else change
             self._phase = phase
             nominal = 1.0 / (period_s * self.fps)
             step = min(max(self._live - self._cursor, 0.5 * nominal), CATCH_UP * nominal)
@@ -218,10 +237,11 @@ class MotionMatcher:
             changed = np.abs(np.asarray(style) - self._decided_style).sum() > 0.2 or \
                 abs(energy - self._decided_energy) > 0.1
             if u >= 1.0 or changed:
+                mid_clip = u < 1.0
                 self._u = min(u, 1.0)
-                clip, level = self._choose(style, energy, music, proposal, period_s)
-                self._enter(clip, level, (u - 1.0) * level / self._level if u >= 1.0 else
-                            u, advance)
+                clip, level = self._choose(style, energy, music, proposal, period_s, mid_clip)
+                self._enter(clip, level, u if mid_clip else (u - 1.0) * level / self._level,
+                            advance, mid_clip)
                 self._decided_style, self._decided_energy = np.array(style, np.float64), energy
             else:
                 self._u = u

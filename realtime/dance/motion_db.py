@@ -49,6 +49,21 @@ def body_joints(features: np.ndarray, skeleton: Skeleton) -> np.ndarray:
     return joints
 
 
+FOOT_JOINTS = (13, 14, 15, 18, 19, 20)  # ankles, heels, toes
+
+
+def grounded(features: np.ndarray, positions: np.ndarray, skeleton: Skeleton) -> np.ndarray:
+    """Features whose pelvis height puts the lowest foot joint where the capture had it.
+
+    The fixed skeleton has the training set's mean link lengths; a dancer with longer legs,
+    replayed on it from the captured pelvis height, floats (cha-cha and rumba by ~9 cm: both feet
+    15 cm up in a fifth of the frames). Shifting the height per frame keeps the feet on the floor."""
+    out = np.array(features, np.float32)
+    fk_low = body_joints(out, skeleton)[:, FOOT_JOINTS, 1].min(1)
+    out[:, HEIGHT] += positions[:, FOOT_JOINTS, 1].min(1) - fk_low
+    return out
+
+
 # -- matching features: one small function each ----------------------------------------------------
 def feet_position(body: np.ndarray) -> np.ndarray:
     return body[..., FEET, :].reshape(body.shape[:-2] + (6,))

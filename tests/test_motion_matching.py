@@ -1,0 +1,182 @@
+"""Motion matching: the database, the matcher's beat alignment, seamless switches, controls, variety."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import soundfile as sf
+
+from conftest import REPO, shared_path
+from models import metrics as M
+from realtime.dance import BeatPhase, DanceModelError, DanceRuntime
+from realtime.dance.motion_db import DEFAULT_DATABASE, MotionDatabase, MotionDatabaseError
+
+FPS = 25
+
+
+def dance(runtime, frames, style, energy=1.0, period_frames=12, seed=0, record=None):
+    mel = np.random.default_rng(seed).normal(-3, 2, (frames, 80)).astype(np.float32)
+    out = []
+    for k in range(frames):
+        since = k % period_frames
+        beat = BeatPhase(since == 0, since / period_frames, period_frames / FPS)
+        out.append(runtime.step(mel[k], beat, style(k) if callable(style) else style, energy))
+        if record is not None:
+            record.append(runtime.matcher.source)
+    return np.stack(out)
+
+
+@pytest.fixture(scope="module")
+def runtime():
+    return DanceRuntime(motion="matched")
+
+
+def test_shipped_database_is_train_only_and_checked_on_load(tmp_path):
+    meta = json.loads(DEFAULT_DATABASE.with_suffix(".json").read_text())
+    assert DEFAULT_DATABASE.stat().st_size <= 30e6
+    assert meta["build_command"].startswith("python -m models.build_motion_db")
+    assert meta["git_revision"] and meta["data_hash"]
+    with open(shared_path("data", "tang2018", "manifest.csv")) as handle:
+        import csv
+        splits = {row["id"]: row["split"] for row in csv.DictReader(handle)}
+    assert {splits[i] for i in meta["dance_ids"]} == {"train"}
+    from models.data import data_hash, resolve_data_dir
+    assert meta["data_hash"] == data_hash(resolve_data_dir(None))
+    copy = tmp_path / "db.npz"
+    copy.write_bytes(DEFAULT_DATABASE.read_bytes()[:-100] + b"\0" * 100)
+    copy.with_suffix(".json").write_text(DEFAULT_DATABASE.with_suffix(".json").read_text())
+    with pytest.raises(DanceModelError, match="sha256") as error:
+        DanceRuntime(motion="matched", database=copy)
+    assert "\n" not in str(error.value)
+    with pytest.raises(DanceModelError, match="not found"):
+        DanceRuntime(motion="matched", database=tmp_path / "absent.npz")
+
+
+def test_database_build_is_deterministic(tmp_path):
+    from models.build_motion_db import build
+    from models.data import resolve_data_dir
+
+    root = resolve_data_dir(shared_path("data", "tang2018"))
+    paths = []
+    for name in ("a", "b"):
+        db = build(root, ids=["C_1", "W_1"])
+        db.meta["git_revision"] = "same"
+        paths.append(tmp_path / f"{name}.npz")
+        db.save(paths[-1])
+    assert paths[0].read_bytes() == paths[1].read_bytes()
+    db = MotionDatabase.load(paths[0])
+    assert db.dance_ids == ["C_1", "W_1"] and len(db.beat_frame) > 100
+    # feet on the floor: the lowest foot joint is where the capture had it
+    from realtime.pose import decode, Skeleton
+    played = decode(db.features[db.dance_of_frame == 0], Skeleton(lengths=db.meta["link_lengths"]))
+    captured = np.load(root / "motion" / "C_1.npy")
+    feet = [13, 14, 15, 18, 19, 20]
+    assert np.abs(played[:, feet, 1].min(1) - captured[:, feet, 1].min(1)).max() < 1e-3
+    with pytest.raises(MotionDatabaseError):
+        MotionDatabase.load(tmp_path / "absent.npz")
+
+
+def test_clip_beats_land_on_the_trackers_beats_of_a_click_track(tmp_path):
+    """Through the show's engine: on each frame where the tracker fires, the database frame played
+    is as far past one of the clip's own beats as the tracker's predicted beat is behind this
+    frame (its phase), within one frame."""
+    from realtime.audio import FileSource
+    from realtime.engine import Engine
+
+    rate, seconds = 22050, 20.0
+    t = np.arange(int(seconds * rate)) / rate
+    signal = 0.05 * np.sin(2 * np.pi * 220 * t)
+    for beat in np.arange(0.25, seconds, 60 / 116):
+        i = int(beat * rate)
+        signal[i:i + 400] += 0.8 * np.exp(-np.arange(len(signal[i:i + 400])) / 60.0)
+    path = tmp_path / "click.wav"
+    sf.write(str(path), signal.astype(np.float32), rate)
+    runtime = DanceRuntime(motion="matched")
+    runtime.reset(0)
+    seen = []
+
+    class Probe:
+        def process(self, frame) -> None:
+            seen.append((frame.beat_index is not None, frame.phase, 60.0 / max(frame.bpm, 1.0),
+                         runtime.matcher.source[1], runtime.matcher._level))
+
+    source = FileSource(path, realtime=False)
+    Engine(source, runtime, fps=FPS, style="waltz", sinks=[Probe()]).run()
+    source.close()
+    beats = runtime.matcher.db.beat_frame
+    checked = 0
+    for k, (fired, phase, period, x, level) in enumerate(seen):
+        if not fired or k < 3 * FPS:  # after lock-on
+            continue
+        past_beat = x - beats[np.searchsorted(beats, x + 0.5) - 1]   # db frames past a clip beat
+        behind = phase * period * FPS                                 # frames past the live beat
+        assert abs(past_beat - behind) <= 1.0, (k, past_beat, behind, level)
+        checked += 1
+    assert checked > 20
+
+
+def test_a_forced_switch_is_no_jump(runtime):
+    """A style change switches clips at once, mid-beat; the frames around it move no more than the
+    captured dances do from one frame to the next."""
+    runtime.reset(3)
+    switches, styles, poses = [], [], []
+    mel = np.zeros(80, np.float32)
+    for k in range(300):
+        style = "waltz" if k < 150 else "cha-cha"
+        poses.append(runtime.step(mel, BeatPhase(k % 12 == 0, (k % 12) / 12, 0.48), style))
+        switches.append(runtime.matcher.switches)
+        styles.append(runtime.matcher.db.meta["dance_styles"][runtime.matcher.source[0]])
+    poses = np.stack(poses)
+    assert set(styles[:150]) == {"waltz"} and set(styles[175:]) == {"cha-cha"}
+    switch = next(k for k in range(150, 175) if switches[k] > switches[k - 1])
+    assert switch % 12 not in (0, 11)  # mid-beat: a control change does not wait for the beat
+    step = np.linalg.norm(np.diff(poses, axis=0), axis=-1).max(1)
+    real = np.concatenate([np.linalg.norm(np.diff(np.load(shared_path(
+        "data", "tang2018", "motion", f"{i}.npy")), axis=0), axis=-1).max(1) for i in ("W_1", "C_1")])
+    assert step[switch - 5:switch + 15].max() <= np.percentile(real, 99.5)
+
+
+def test_style_and_energy_choose_the_clips(runtime):
+    db = runtime.matcher.db
+    for style in ("cha-cha", "tango"):
+        runtime.reset(0)
+        sources: list = []
+        dance(runtime, 250, style, record=sources)
+        styles = {db.meta["dance_styles"][d] for d, _ in sources[10:]}
+        assert styles == {style}
+    lively = {}
+    for energy in (0.3, 1.8):
+        runtime.reset(0)
+        sources = []
+        poses = dance(runtime, 500, "waltz", energy=energy, record=sources)
+        clips = {int(np.searchsorted(db.beat_frame, x, side="right") - 1) for _, x in sources}
+        lively[energy] = (float(db.beat_energy[list(clips)].mean()), M.limb_speed(poses))
+    assert lively[1.8][0] > lively[0.3][0] + 0.3  # livelier clips chosen, not only scaled
+    assert lively[1.8][1] > lively[0.3][1]
+
+
+def test_ten_minutes_neither_freeze_nor_loop(runtime):
+    """10 minutes on one beat: no freeze, no verbatim copy of one training dance over 8 s, and no
+    clip played again within a minute."""
+    from models.evaluate import longest_copy_s
+
+    runtime.reset(1)
+    sources: list = []
+    poses = dance(runtime, 10 * 60 * FPS, None, record=sources, period_frames=13)
+    assert np.isfinite(poses).all()
+    assert M.freeze_rate(poses) == 0.0
+    assert longest_copy_s(sources) <= 8.0
+    db = runtime.matcher.db
+    clip = np.searchsorted(db.beat_frame, np.asarray([x for _, x in sources]), side="right") - 1
+    starts = np.flatnonzero(np.diff(clip) != 0) + 1
+    played: dict[int, int] = {}
+    for frame in starts:
+        c = int(clip[frame])
+        assert frame - played.get(c, -10 ** 9) >= 60 * FPS, "a clip came back within a minute"
+        played[c] = frame
+    body = poses - poses[:, :1]
+    minute = 60 * FPS
+    speeds = [M.mean_joint_speed(body[i:i + minute]).mean() for i in range(0, len(body), minute)]
+    assert min(speeds) > 0.5 * max(speeds)  # it keeps dancing, minute after minute
