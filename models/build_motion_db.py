@@ -15,11 +15,20 @@ from pathlib import Path
 import numpy as np
 
 from models.data import (FPS, STYLES, DataMissing, data_hash, fit_skeleton, git_revision, load_dances,
-                         normalisation, resolve_data_dir)
+                         normalisation, read_manifest, resolve_data_dir)
 from realtime.dance.motion_db import (DEFAULT_DATABASE, FEATURE_DIMS, MATCH_FEATURES, MotionDatabase,
                                       MusicSummary, body_joints, foot_contacts, future_trajectory, grounded,
                                       match_vector)
 from realtime.pose import heading
+
+
+def bar_positions(beats: np.ndarray, downbeats_file: Path, meter: int) -> np.ndarray:
+    """1..meter for each beat from the dataset's bar starts; 0 where the dance has none."""
+    if not downbeats_file.is_file():
+        return np.zeros(len(beats), np.int8)
+    downbeats = np.loadtxt(downbeats_file, ndmin=1)
+    first = int(np.argmin(np.abs(beats - downbeats[0])))  # the bar grid is regular in beats
+    return ((np.arange(len(beats)) - first) % meter + 1).astype(np.int8)
 
 
 def build(root: Path, ids: list[str] | None = None) -> MotionDatabase:
@@ -31,7 +40,8 @@ def build(root: Path, ids: list[str] | None = None) -> MotionDatabase:
     pose_mean, pose_std, _, _ = normalisation(train)
     features, contacts, trajectory, dance_of_frame = [], [], [], []
     beats: dict[str, list] = {k: [] for k in ("frame", "dance", "style", "period", "match", "music",
-                                               "speed", "next_pose", "has_next")}
+                                               "speed", "next_pose", "has_next", "bar")}
+    meters = {row["id"]: int(row["beats_per_bar"]) for row in read_manifest(root)}
     offset = 0
     for index, dance in enumerate(train):
         frames = dance.frames
@@ -46,8 +56,9 @@ def build(root: Path, ids: list[str] | None = None) -> MotionDatabase:
         body = body_joints(dance.features, skeleton)
         limb = np.zeros(frames)
         limb[1:] = np.linalg.norm(body[1:, 1:] - body[:-1, 1:], axis=-1).mean(-1) * FPS
-        positions = dance.beats * FPS
-        positions = positions[(positions >= 1) & (positions <= frames - 2)]
+        kept = (dance.beats * FPS >= 1) & (dance.beats * FPS <= frames - 2)
+        positions = dance.beats[kept] * FPS
+        bars = bar_positions(dance.beats, root / "downbeats" / f"{dance.id}.txt", meters[dance.id])[kept]
         for k, position in enumerate(positions):
             at = int(round(position))
             nxt = positions[k + 1] if k + 1 < len(positions) else None
@@ -62,6 +73,7 @@ def build(root: Path, ids: list[str] | None = None) -> MotionDatabase:
             beats["speed"].append(limb[at:end + 1].mean())
             beats["next_pose"].append(dance.features[int(round(nxt)) if nxt is not None else at])
             beats["has_next"].append(nxt is not None)
+            beats["bar"].append(bars[k])
         offset += frames
     style = np.asarray(beats["style"])
     speed = np.asarray(beats["speed"])
@@ -78,6 +90,7 @@ def build(root: Path, ids: list[str] | None = None) -> MotionDatabase:
     meta = {"styles": list(STYLES), "fps": FPS, "dance_ids": [d.id for d in train],
             "dance_styles": [d.style for d in train],
             "frames": int(offset), "beats": int(len(style)),
+            "meters": {name: 3 if name == "waltz" else 4 for name in STYLES},
             "link_lengths": [float(x) for x in skeleton.lengths],
             "match_features": {name: FEATURE_DIMS[name] for name in MATCH_FEATURES},
             "music_summary": {"groups": MusicSummary.GROUPS, "frames": MusicSummary.FRAMES},
@@ -92,7 +105,7 @@ def build(root: Path, ids: list[str] | None = None) -> MotionDatabase:
         beat_style=style.astype(np.int8), beat_period=np.asarray(beats["period"], np.float32),
         beat_match=match, beat_music=music, beat_energy=energy.astype(np.float32),
         beat_next_pose=np.asarray(beats["next_pose"], np.float32),
-        has_next=np.asarray(beats["has_next"], bool),
+        has_next=np.asarray(beats["has_next"], bool), beat_bar=np.asarray(beats["bar"], np.int8),
         pose_mean=pose_mean.astype(np.float32), pose_std=pose_std.astype(np.float32),
         match_scale=scale, music_mean=music.mean(0), music_std=music.std(0) + 1e-3)
 

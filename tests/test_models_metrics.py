@@ -78,3 +78,17 @@ def test_limb_speed_ignores_travel_and_sees_the_body_move(dances):
     still_body = np.repeat(motion[:1], len(motion), 0) + (motion[:, :1] - motion[:1, :1])
     assert M.limb_speed(still_body) < 1e-4 < 0.1 < M.limb_speed(motion)
     assert np.isnan(M.limb_speed(motion[:1]))  # one frame has no speed: NaN, not a warning
+
+
+def test_hand_speed_feet_off_floor_and_peak_acceleration(dances):
+    motion, _ = dances[0]
+    assert M.feet_off_floor(motion) == 0.0  # a real dancer keeps a foot down
+    lifted = motion + np.array([0.0, 0.3, 0.0], np.float32)
+    assert M.feet_off_floor(lifted) == 1.0
+    travelled = motion + np.linspace(0, 5, len(motion))[:, None, None] * np.array([1.0, 0.0, 0.0])
+    assert M.hand_speed(travelled) == pytest.approx(M.hand_speed(motion), rel=1e-4)
+    assert M.hand_speed(np.repeat(motion[:1], 50, 0)) == 0.0
+    popped = motion.copy()
+    popped[len(motion) // 2:] += np.array([0.0, 0.0, 0.5], np.float32)  # a 0.5 m jump between two frames
+    assert M.peak_acceleration(popped, percentile=100) > 5 * M.peak_acceleration(motion, percentile=100) / 2
+    assert np.isnan(M.peak_acceleration(motion[:2])) and np.isnan(M.hand_speed(motion[:1]))

@@ -180,3 +180,28 @@ def test_ten_minutes_neither_freeze_nor_loop(runtime):
     minute = 60 * FPS
     speeds = [M.mean_joint_speed(body[i:i + minute]).mean() for i in range(0, len(body), minute)]
     assert min(speeds) > 0.5 * max(speeds)  # it keeps dancing, minute after minute
+
+
+def test_clips_start_on_the_beat_of_the_bar_the_tracker_hears(runtime):
+    """With the tracker's bar (3/4 here), a waltz clip with bar annotations starts on the same beat
+    of its bar as the live beat it starts on; without the bar term, clips keep whatever place in
+    the bar the first one started on."""
+    from realtime.dance.matcher import MatchWeights
+
+    def matched_bars(weights):
+        dancer = DanceRuntime(motion="matched", match_weights=weights)
+        dancer.reset(0)
+        db, mel = dancer.matcher.db, np.zeros(80, np.float32)
+        hits = []
+        for k in range(3000):
+            beat, since = divmod(k, 17)  # 88 BPM, a slow waltz
+            dancer.step(mel, BeatPhase(since == 0, since / 17, 0.68, beat % 3 == 0, beat % 3 + 1, 3),
+                        "waltz")
+            clip = dancer.matcher.clip
+            if since == 1 and db.beat_bar[clip] > 0:  # the clip that started on this beat
+                hits.append(db.beat_bar[clip] == beat % 3 + 1)
+        return float(np.mean(hits)), len(hits)
+
+    with_bar, count = matched_bars(MatchWeights())
+    without, _ = matched_bars(MatchWeights().without("bar"))
+    assert count > 100 and with_bar > 0.9 and without < 1 / 3, (with_bar, without)

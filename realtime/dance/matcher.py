@@ -13,6 +13,8 @@ when a control changes) the next one is chosen by a cost whose terms are in `Mat
 - style: the style weights (a candidate of a style with weight 0 pays the whole term);
 - music: what the music has sounded like lately against what was heard at the candidate;
 - tempo: how far the clip must be warped;
+- bar: a clip that starts on another beat of the bar than the live beat it starts on (where the
+  tracker knows the bar and the training dance has bar annotations);
 - energy: the energy control prefers livelier (> 1) or calmer (< 1) clips;
 - jitter: a seeded tie-breaker, so seeds dance differently.
 
@@ -54,6 +56,7 @@ class MatchWeights:
     style: float = 10.0
     music: float = 0.2
     tempo: float = 2.0
+    bar: float = 1.0
     energy: float = 0.5
     jitter: float = 0.1
 
@@ -128,7 +131,7 @@ class MotionMatcher:
     # -- choosing ---------------------------------------------------------------------------------
     def costs(self, style: np.ndarray, energy: float, music: np.ndarray | None,
               proposal: np.ndarray | None, period_s: float,
-              natural: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+              natural: int | None = None, bar: int = 0) -> tuple[np.ndarray, np.ndarray]:
         """Cost of every clip (inf = not allowed) and the metrical level each would play at;
         `natural`, the clip that plays on without a switch, is exempt from the reuse window."""
         w = self.weights
@@ -147,6 +150,9 @@ class MotionMatcher:
         if w.music and music is not None:
             heard = (music - self.db.music_mean) / self.db.music_std
             cost += w.music * ((self._music - heard) ** 2).mean(1)
+        if w.bar and bar:
+            known = self.db.beat_bar > 0
+            cost += w.bar * (known & (self.db.beat_bar != bar) & (level == 0.0))
         if w.energy and energy != 1.0:
             cost -= w.energy * (energy - 1.0) * self.db.beat_energy
         if w.jitter:
@@ -172,8 +178,11 @@ class MotionMatcher:
     def _choose(self, style, energy, music, proposal, period_s,
                 mid_clip: bool = False) -> tuple[int, float]:
         natural = self._continuation(mid_clip)
+        bar = 0
+        if self._bar and self._meter:  # the live beat the clip starts on: the last, or the one due
+            bar = self._bar if mid_clip or self._phase < 0.5 else self._bar % self._meter + 1
         cost, levels = self.costs(style, energy, music, proposal, period_s,
-                                  natural if mid_clip else None)
+                                  natural if mid_clip else None, bar)
         if natural is not None:
             cost[natural] -= self.weights.continuation
         if natural is not None and self._run_frames >= (MAX_VERBATIM_S - 2 * period_s) * self.fps:
@@ -214,11 +223,14 @@ class MotionMatcher:
 
     def process(self, fired: bool, phase: float, period_s: float, style: np.ndarray,
                 energy: float = 1.0, music: np.ndarray | None = None,
-                proposal: np.ndarray | None = None) -> np.ndarray:
-        """One video frame: the live beat (fired, phase 0..1, period), the style weights, the energy
-        control, the MusicSummary of the music heard and the planner's proposal for the next beat
-        (normalised pose, or None) -> features [64] of the pose to show."""
+                proposal: np.ndarray | None = None, bar_position: int = 0,
+                meter: int = 0) -> np.ndarray:
+        """One video frame: the live beat (fired, phase 0..1, period, the last beat's place in the
+        bar and the meter, 0 = unknown), the style weights, the energy control, the MusicSummary
+        of the music heard and the planner's proposal for the next beat (normalised pose, or
+        None) -> features [64] of the pose to show."""
         period_s = min(max(period_s, 0.2), 2.0)
+        self._bar, self._meter = bar_position, meter
         if self._phase is None:  # first frame: start a clip at the live phase
             self._phase = phase
             clip, level = self._choose(style, energy, music, proposal, period_s)

@@ -172,6 +172,7 @@ class MotionDatabase:
     beat_energy: np.ndarray     # [B] z-scored (within style) limb speed over the clip
     beat_next_pose: np.ndarray  # [B, 64] features at the next beat
     has_next: np.ndarray        # [B] bool: the next beat is in the same dance
+    beat_bar: np.ndarray        # [B] 1..meter: the beat's place in its bar (0: the dance has no bars)
     pose_mean: np.ndarray       # [64] the planners' pose normalisation (train statistics)
     pose_std: np.ndarray        # [64]
     match_scale: np.ndarray     # [28] per-dim scale: each group's spread over the database
@@ -180,7 +181,7 @@ class MotionDatabase:
 
     ARRAYS = ("features", "contacts", "trajectory", "dance_of_frame", "beat_frame", "beat_dance",
               "beat_style", "beat_period", "beat_match", "beat_music", "beat_energy",
-              "beat_next_pose", "has_next", "pose_mean", "pose_std", "match_scale", "music_mean",
+              "beat_next_pose", "has_next", "beat_bar", "pose_mean", "pose_std", "match_scale", "music_mean",
               "music_std")
 
     @property

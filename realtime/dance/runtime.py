@@ -50,6 +50,9 @@ class BeatPhase:
     fired: bool        # a beat fired during this frame: latch a new anchor
     phase: float       # 0..1 from the last beat to the next
     period_s: float    # current beat period
+    downbeat: bool = False  # the beat that fired is the first of a bar
+    bar_position: int = 1   # 1..meter: the latest beat's place in the bar
+    meter: int = 4          # beats per bar (3 or 4)
 
 
 def parse_style(spec: str | dict | np.ndarray | None, styles: list[str]) -> np.ndarray:
@@ -212,7 +215,8 @@ class DanceRuntime:
             self.planner.process(mel_frame, fired, phase, period, style, shown,
                                  self.matcher.next_beat_pose if self.frame else None)
             features = self.matcher.process(fired, phase, period, style, energy,
-                                            self._music.process(mel_frame), self.planner.proposal)
+                                            self._music.process(mel_frame), self.planner.proposal,
+                                            beat.bar_position, beat.meter)
         else:
             features, restarted = self.planner.process(mel_frame, fired, phase, period, style)
             if restarted:  # a non-finite output: the dance restarts where the dancer stands
