@@ -18,6 +18,7 @@ REPO = Path(__file__).resolve().parents[1]
 SHARED = Path(os.environ.get("CHOREO_SHARED", REPO.parent / "shared"))
 BEATS_DEV = SHARED / "data" / "beats-dev"
 TANG = SHARED / "data" / "tang2018"
+GTZAN = SHARED / "data" / "beats-gtzan"
 
 @pytest.mark.skipif(not BEATS_DEV.is_dir(), reason=f"shared beat data not found at {BEATS_DEV}")
 def test_beats_dev_f_measure_beats_raw_aubio() -> None:
@@ -25,11 +26,13 @@ def test_beats_dev_f_measure_beats_raw_aubio() -> None:
     assert len(clips) >= 5
     result = evaluate.evaluate_set(clips, with_aubio=True)
     ours, aubio = result["mean"]["ours"], result["mean"]["aubio"]
-    # measured 0.84 (raw aubio 0.49). Two clips have beat and off-beat equally loud, so their phase is a
-    # coin flip that moves the mean by ~0.05 with any change: the threshold allows that, not a regression
-    assert ours["F"] >= 0.75
+    # measured 0.76 (raw aubio 0.49; 0.84 before the slower tempo prior, which halves the 176 BPM march).
+    # Two clips have beat and off-beat equally loud, so their phase is a coin flip that moves the mean by
+    # ~0.05 with any change: the threshold allows that, not a regression
+    assert ours["F"] >= 0.70
     assert ours["F"] > aubio["F"] + 0.2
-    assert ours["AMLt"] >= 0.75
+    assert ours["AMLt"] >= 0.8  # measured 0.86
+    assert ours["wrong_level"] <= 3  # measured 2 of 10
 
 
 @pytest.mark.skipif(not (TANG / "manifest.csv").exists(), reason=f"tang2018 data not found at {TANG}")
@@ -37,7 +40,22 @@ def test_tang2018_valid_songs() -> None:
     clips = evaluate.tang_clips(SHARED, "valid")
     assert len(clips) == 5
     result = evaluate.evaluate_set(clips, with_aubio=False)
-    assert result["mean"]["ours"]["F"] >= 0.85  # measured 0.92 (raw aubio 0.70)
+    ours = result["mean"]["ours"]
+    assert ours["F"] >= 0.88  # measured 0.94 (raw aubio 0.70)
+    assert ours["wrong_level"] == 0
+    assert ours["bar_clips"] == 2 and ours["meter_right"] == 2  # two waltzes, found in 3
+    assert ours["downbeat_F"] >= 0.35  # measured 0.51
+
+
+@pytest.mark.skipif(not GTZAN.is_dir(), reason=f"beats-gtzan not found at {GTZAN}")
+def test_beats_gtzan_genres() -> None:
+    clips = evaluate.gtzan_clips(SHARED)
+    assert len(clips) == 50
+    result = evaluate.evaluate_set(clips, with_aubio=False)
+    ours = result["mean"]["ours"]
+    assert ours["F"] >= 0.70  # measured 0.74 (0.72 before the slower tempo prior)
+    assert ours["wrong_level"] <= 20  # measured 17 of 50 (23 before)
+    assert ours["downbeat_F"] >= 0.25  # measured 0.32
 
 
 def run_cli(*args: str) -> subprocess.CompletedProcess:
@@ -62,9 +80,11 @@ def test_cli_prints_beats_of_a_click_file(tmp_path: Path) -> None:
     as_json = run_cli("--json", str(path))
     assert as_json.returncode == 0
 
-    first = json.loads(as_json.stdout.splitlines()[-1])
-    assert set(first) == {"time", "bpm", "confidence"}
-    assert abs(first["bpm"] - bpm) < 1.2
+    lines = [json.loads(line) for line in as_json.stdout.splitlines()]
+    last = lines[-1]
+    assert set(last) == {"time", "bpm", "confidence", "downbeat", "meter"}
+    assert abs(last["bpm"] - bpm) < 1.2
+    assert all(isinstance(line["downbeat"], bool) and line["meter"] in (3, 4) for line in lines)
 
 def test_cli_rejects_bad_input_with_one_line(tmp_path: Path) -> None:
     missing = run_cli(str(tmp_path / "nope.wav"))

@@ -178,3 +178,45 @@ def test_onset_flux_is_that_of_aubio_pvoc_frames(sample_rate: int) -> None:
         previous = bands
         expected.append((rise.sum(), rise[:LOW_BANDS].sum()))
     np.testing.assert_allclose(batched, np.asarray(expected), rtol=1e-4, atol=1e-4)
+
+
+def bar_track(meter: int, bpm: float, seconds: float, sample_rate: int) -> tuple[np.ndarray, np.ndarray]:
+    """A bar-accented click track (bar start times in s): on the first beat of each bar a low kick and a new
+    chord, on the other beats a quiet high tick; the chord holds for the bar."""
+    rng = np.random.default_rng(3)
+    t = np.arange(int(seconds * sample_rate)) / sample_rate
+    signal = 0.001 * rng.standard_normal(t.size)
+    period = 60.0 / bpm
+    starts = np.arange(0.0, seconds - 0.1, meter * period)
+    kick_t = np.arange(int(0.15 * sample_rate)) / sample_rate
+    kick = 0.8 * np.sin(2 * np.pi * (50.0 * kick_t + 60.0 * (1 - np.exp(-kick_t / 0.03)) * 0.03)) * np.exp(-kick_t / 0.05)
+    tick = 0.12 * rng.standard_normal(int(0.02 * sample_rate)) * np.exp(-np.arange(int(0.02 * sample_rate)) / (0.003 * sample_rate))
+    roots = [220.0, 293.66, 329.63, 246.94]  # A, D, E, B: a new chord every bar
+    for bar, start in enumerate(starts):
+        for beat in range(meter):
+            at = int(round((start + beat * period) * sample_rate))
+            sound = kick if beat == 0 else tick
+            part = signal[at:at + sound.size]
+            part += sound[:part.size]
+        span = slice(int(start * sample_rate), int(min(start + meter * period, seconds) * sample_rate))
+        root = roots[bar % len(roots)]
+        for ratio in (1.0, 1.26, 1.5):
+            signal[span] += 0.05 * np.sin(2 * np.pi * root * ratio * t[span])
+    return signal.astype(np.float32), starts
+
+
+@pytest.mark.parametrize(("meter", "bpm", "sample_rate"), [(3, 90.0, 44100), (4, 120.0, 22050), (3, 150.0, 48000)])
+def test_meter_and_downbeats_of_an_accented_click_track(meter: int, bpm: float, sample_rate: int) -> None:
+    signal, bar_starts = bar_track(meter, bpm, 30.0, sample_rate)
+    states = run(BeatTracker(sample_rate), signal)
+    late = [s for s in states if s.sample > 15.0 * sample_rate]
+    assert all(s.meter == meter for s in late)
+    assert all(1 <= s.bar_position <= s.meter for s in states)
+    downbeats = np.asarray([s.beat_sample / sample_rate for s in late if s.downbeat])
+    downbeats = downbeats[downbeats < 29.9]  # the grid runs on to the end of the sound
+    expected = bar_starts[(bar_starts > 15.1) & (bar_starts < 29.9)]
+    assert abs(len(downbeats) - len(expected)) <= 1
+    assert np.all(nearest_error(downbeats, bar_starts) < 0.05)
+    # the beats in between count up 2, 3 (, 4)
+    positions = [s.bar_position for s in late if s.beat]
+    assert all(b == a % meter + 1 for a, b in zip(positions, positions[1:]))

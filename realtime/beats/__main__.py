@@ -2,7 +2,8 @@
 
 The file is read block by block by ``realtime.audio.FileSource`` (as fast as possible) and every block goes
 to ``BeatTracker.process`` exactly as a live input block would. One line per beat: its time in seconds,
-or with ``--json`` one object per beat with time, bpm and confidence.
+or with ``--json`` one object per beat with time, bpm, confidence, downbeat (true on the first beat of a bar) and
+meter (beats per bar).
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ from realtime.beats.tracker import BeatTracker
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m realtime.beats", description=__doc__.splitlines()[0])
     parser.add_argument("file", help="audio file (any format soundfile reads)")
-    parser.add_argument("--json", action="store_true", help="one JSON object per beat: time, bpm, confidence")
+    parser.add_argument("--json", action="store_true", help="one JSON object per beat: time, bpm, confidence, downbeat, meter")
     parser.add_argument("--block", type=int, default=1024, help="samples per block (default 1024)")
     args = parser.parse_args(argv)
     try:
@@ -36,7 +37,8 @@ def main(argv: list[str] | None = None) -> int:
                     time = state.beat_sample / source.sample_rate
                     if args.json:
                         print(json.dumps({"time": round(time, 4), "bpm": round(state.bpm, 2),
-                                          "confidence": round(state.confidence, 3)}))
+                                          "confidence": round(state.confidence, 3), "downbeat": state.downbeat,
+                                          "meter": state.meter}))
                     else:
                         print(f"{time:.4f}")
         except AudioInputError as err:

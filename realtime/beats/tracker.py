@@ -21,8 +21,10 @@ time on the sample clock. The hop is 11.6 ms at every sample rate.
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import dataclass
+from pathlib import Path
 
 import aubio
 import numpy as np
@@ -30,12 +32,15 @@ import numpy as np
 REFERENCE_RATE = 44100
 REFERENCE_HOP = 512  # 11.6 ms analysis hop at 44.1 kHz; scaled with the sample rate
 LOW_BANDS = 6  # mel bands below ~300 Hz
+BAND_GROUPS = ((0, 3), (3, 6), (6, 12), (12, 24))  # mel bands by register, for the bar features
+CHROMA_HZ = (80.0, 4000.0)  # FFT bins folded into the 12 pitch classes
 MIN_BPM, MAX_BPM = 50.0, 210.0
+BAR_MODEL = Path(__file__).with_name("bar_model.json")  # the downbeat model's weights
 TEMPO_STEP = 0.01  # tempo candidates 1 % apart; the peak is interpolated between them
 TEETH = np.arange(1, 9) / 2.0  # comb teeth per tempo candidate: ACF at 0.5, 1, ..., 4 periods
-# The half-period teeth only count half: they reward a beat that divides in two (most music) without
+# The half-period teeth count 0.4: they reward a beat that divides in two (most music) without
 # making a sparse pulse (clicks, a lone kick) lose to its own half tempo.
-_TOOTH_SHARE = np.where(TEETH % 1.0 == 0.0, 1.0, 0.5)
+_TOOTH_SHARE = np.where(TEETH % 1.0 == 0.0, 1.0, 0.4)
 TOOTH_WEIGHTS = _TOOTH_SHARE / _TOOTH_SHARE.sum()
 
 
@@ -50,6 +55,9 @@ class BeatState:
     confidence: float  # 0..1, drops to 0 in silence
     next_beat_sample: int  # predicted time of the next beat, sample clock
     phase: float  # 0..1 from the last beat to the next
+    downbeat: bool = False  # the beat that fired in this hop is beat 1 of a bar
+    bar_position: int = 1  # 1..meter: the beat in the bar of the latest beat
+    meter: int = 4  # beats per bar (3 or 4)
 
 
 def default_hop(sample_rate: int) -> int:
@@ -71,6 +79,8 @@ class OnsetEnvelope:
     The magnitude spectrum is that of ``aubio.pvoc`` (its "hanningz" window over the last ``window``
     samples; pvoc's half-window shift changes only the phase), computed with numpy for all the hops a
     block completes at once: one aubio call per hop cost 17 µs, most of it the phase nobody reads.
+    The same matrix product also folds the spectrum into 12 pitch classes (a log chroma), and the
+    flux is also summed per band group: what the bar features are made of (``features``).
     """
 
     BATCH = 64  # hops per FFT call; bounds memory when a whole file arrives in one block
@@ -81,39 +91,61 @@ class OnsetEnvelope:
         self._taper = np.asarray(aubio.window("hanningz", self.window), dtype=np.float64)
         bank = aubio.filterbank(n_bands, self.window)
         bank.set_mel_coeffs(float(sample_rate), 40.0, min(16000.0, sample_rate / 2.0 - 100.0))
-        # aubio's mel triangles with the compression folded in, applied by one matrix product
-        self._mel_t = np.ascontiguousarray(compression * np.asarray(bank.get_coeffs(), dtype=np.float64).T)
+        # aubio's mel triangles, then the chroma bins, with the compression folded in: one matrix product
+        freqs = np.fft.rfftfreq(self.window, 1.0 / sample_rate)
+        chroma_bins = np.flatnonzero((freqs > CHROMA_HZ[0]) & (freqs < CHROMA_HZ[1]))
+        chroma = np.zeros((freqs.size, 12))
+        chroma[chroma_bins, np.rint(12.0 * np.log2(freqs[chroma_bins] / 440.0)).astype(int) % 12] = 1.0
+        mel = np.asarray(bank.get_coeffs(), dtype=np.float64).T
+        self._spectra_t = np.ascontiguousarray(compression * np.concatenate([mel, chroma], axis=1))
         self.low_bands = LOW_BANDS
-        self._sums = np.zeros((n_bands, 2))  # rise @ _sums = (all-band flux, low-band flux)
+        groups = len(BAND_GROUPS)
+        # rise @ _sums = (all-band flux, low-band flux, flux per band group)
+        self._sums = np.zeros((n_bands, 2 + groups))
         self._sums[:, 0] = 1.0
         self._sums[:LOW_BANDS, 1] = 1.0
+        for column, (first, last) in enumerate(BAND_GROUPS):
+            self._sums[first:last, 2 + column] = 1.0
         # the last window - hop samples (frames overlap), then room for a batch of hops
         self._kept = self.window - hop
         self._signal = np.zeros(self._kept + self.BATCH * hop, np.float32)
         step = self._signal.strides[0]  # frame i starts at sample i * hop: a strided view, no copy
         self._frames = np.lib.stride_tricks.as_strided(self._signal, (self.BATCH, self.window), (hop * step, step),
                                                        writeable=False)
-        self._bands = np.zeros((self.BATCH + 1, n_bands))  # row 0: the previous hop's bands
+        self._n_bands = n_bands
+        # row 0: the previous hop's log spectra; then per hop (band-group flux, log-mel bands, log chroma)
+        self._spectra = np.zeros((self.BATCH + 1, n_bands + 12))
+        self._features = np.zeros((self.BATCH, groups + n_bands + 12))
+        self.features = self._features[:0]
 
     def process(self, hops: np.ndarray) -> np.ndarray:
         """[n, 2]: (all-band flux, low-band flux) per hop of ``hops`` (float32 [n, hop], n <= BATCH).
 
         The low bands (kick, bass) are returned apart because they mark beats rather than off-beats.
+        Afterwards ``features`` holds [n, 4 + 24 + 12] for the same hops: the flux per band group, the
+        log-mel bands and the log chroma (valid until the next call).
         """
         n = hops.shape[0]
         end = self._kept + n * self.hop
         self._signal[self._kept:end] = hops.reshape(-1)
         magnitude = np.abs(np.fft.rfft(self._frames[:n] * self._taper, axis=1))
         self._signal[:self._kept] = self._signal[end - self._kept:end]
-        bands = self._bands
-        np.log1p(magnitude @ self._mel_t, out=bands[1:n + 1])
-        rise = np.maximum(bands[1:n + 1] - bands[:n], 0.0)
-        bands[0] = bands[n]
-        return rise @ self._sums
+        spectra = self._spectra
+        np.log1p(magnitude @ self._spectra_t, out=spectra[1:n + 1])
+        bands = self._n_bands
+        rise = np.maximum(spectra[1:n + 1, :bands] - spectra[:n, :bands], 0.0)
+        sums = rise @ self._sums
+        groups = len(BAND_GROUPS)
+        features = self._features[:n]
+        features[:, :groups] = sums[:, 2:]
+        features[:, groups:] = spectra[1:n + 1]
+        self.features = features
+        spectra[0] = spectra[n]
+        return sums[:, :2]
 
     def reset(self) -> None:
         self._signal[:] = 0.0
-        self._bands[0] = 0.0
+        self._spectra[0] = 0.0
 
 
 class TempoEstimator:
@@ -121,7 +153,7 @@ class TempoEstimator:
 
     PENDING = 64  # envelope values buffered before the autocorrelation takes them in one product
 
-    def __init__(self, frame_rate: float, memory_s: float = 4.0, prior_bpm: float = 130.0,
+    def __init__(self, frame_rate: float, memory_s: float = 4.0, prior_bpm: float = 100.0,
                  prior_octaves: float = 1.0, switch_margin: float = 1.6) -> None:
         self.frame_rate = frame_rate
         self._decay = float(np.exp(-1.0 / (memory_s * frame_rate)))
@@ -224,14 +256,103 @@ class TempoEstimator:
         self.strength = 0.0
 
 
+class BarTracker:
+    """Meter (3 or 4) and the bar's first beat, causally, from a few features of each grid beat.
+
+    A bar tends to start where the bass hits, the snare does not, and the harmony changes. Each beat
+    gets 11 features: the onset strength at the beat in four band groups, how far the beat's mean
+    spectrum moved from the beat before (four groups), how far its chroma moved from one and from two
+    beats before, and the signed change of bass energy, each divided by its running mean. A logistic
+    model over a beat's features and those of its neighbours (so "the beat before the snare" can
+    count) gives a downbeat score, learned by ``python -m realtime.beats.train_bars`` on the shared
+    annotated sets (``bar_model.json``). For each meter the scores of beats k mod meter are summed in
+    decaying slots: the bar starts at the heaviest slot, and the meter is the one whose heaviest slot
+    stands out most (with hysteresis against flips).
+    """
+
+    METERS = (3, 4)
+    N_FEATURES = 11
+    CONTEXT = 3  # the beat before, the beat, the beat after
+
+    def __init__(self, model: dict | None = None, decay: float = 0.9, mean_decay: float = 0.95,
+                 meter_margin: float = 0.5, slot_margin: float = 0.0) -> None:
+        model = load_bar_model() if model is None else model
+        self._weights = np.asarray(model["weights"], dtype=np.float64)
+        self._bias = float(model["bias"])
+        if self._weights.size != self.N_FEATURES * self.CONTEXT:
+            raise ValueError(f"bar model needs {self.N_FEATURES * self.CONTEXT} weights, has {self._weights.size}")
+        self._decay = decay
+        self._mean_decay = mean_decay
+        self._meter_margin = meter_margin
+        self._slot_margin = slot_margin
+        self._means = np.zeros(self.N_FEATURES)
+        self._recent = np.zeros((self.CONTEXT, self.N_FEATURES))  # normalised features, oldest first
+        self._recent_at = [0] * self.CONTEXT  # and the samples of those beats
+        self.reset()
+
+    def reset(self) -> None:
+        self._slots = {m: [0.0] * m for m in self.METERS}
+        self._first = {m: 0 for m in self.METERS}
+        self._means[:] = 0.0
+        self._recent[:] = 0.0
+        self._beats = 0  # grid beats so far
+        self.meter = 4
+        self.position = 1
+        self.context: np.ndarray | None = None  # the last scored beat's inputs, and its sample
+        self.scored_at = 0
+
+    def process(self, features: np.ndarray, at: int) -> tuple[int, int]:
+        """Take the raw features of the beat before last (at sample ``at``); returns (bar position,
+        meter) of the new beat.
+
+        The features of beat k arrive at beat k + 1; beat k is scored at beat k + 2, once its
+        neighbour's are in.
+        """
+        self._beats += 1
+        described = self._beats - 2  # the beat these features describe (-1 on the first beat)
+        if described >= 0:
+            fresh = self._means <= 0.0
+            self._means = np.where(fresh, np.abs(features),
+                                   self._mean_decay * self._means + (1.0 - self._mean_decay) * np.abs(features))
+            self._recent[:-1] = self._recent[1:]
+            self._recent[-1] = features / np.maximum(self._means, 1e-9)
+            self._recent_at = self._recent_at[1:] + [at]
+        scored = described - 1
+        if scored >= 1:
+            self.context = self._recent.reshape(-1).copy()
+            self.scored_at = self._recent_at[1]
+            self._score(scored, float(self.context @ self._weights) + self._bias)
+        new = self._beats - 1
+        self.position = (new - self._first[self.meter]) % self.meter + 1
+        return self.position, self.meter
+
+    def _score(self, beat: int, logit: float) -> None:
+        contrast = {}
+        for meter, slots in self._slots.items():
+            slot = beat % meter
+            slots[slot] = self._decay * slots[slot] + logit
+            heaviest = max(range(meter), key=slots.__getitem__)
+            if slots[heaviest] > slots[self._first[meter]] + self._slot_margin:
+                self._first[meter] = heaviest
+            contrast[meter] = slots[self._first[meter]] - sum(slots) / meter
+        other = 3 if self.meter == 4 else 4
+        if contrast[other] > contrast[self.meter] + self._meter_margin:
+            self.meter = other
+
+
+def load_bar_model(path: Path = BAR_MODEL) -> dict:
+    """The downbeat model's weights (written by ``python -m realtime.beats.train_bars``)."""
+    return json.loads(path.read_text())
+
+
 class BeatTracker:
     """Online beat tracker; feed any number of mono float32 samples at a time."""
 
     def __init__(self, sample_rate: int, hop: int | None = None, *, latency_hops: float = 1.0,
                  pll_gain: float = 0.9, lock_after_s: float = 1.0, silence_db: float = -65.0,
                  beats_in_phase_comb: int = 16, tempo_every: int = 4,
-                 low_weight: float = 1.0, phase_decay: float = 0.93,
-                 phase_margin: float = 1.3) -> None:
+                 low_weight: float = 1.0, tempo_low_weight: float = 1.0, phase_decay: float = 0.93,
+                 phase_margin: float = 1.3, bar_model: dict | None = None) -> None:
         if sample_rate <= 0:
             raise ValueError(f"sample rate must be positive, got {sample_rate}")
         self.sample_rate = int(sample_rate)
@@ -247,12 +368,20 @@ class BeatTracker:
         self._comb_weights = phase_decay ** self._comb_steps
         self._tempo_every = tempo_every
         self._low_weight = low_weight
+        self._tempo_low_weight = tempo_low_weight
         self._phase_margin = phase_margin
         self.onsets = OnsetEnvelope(self.sample_rate, self.hop)
         self.tempo = TempoEstimator(self.frame_rate)
+        self.bars = BarTracker(bar_model)
         # ring of the beat envelope; longer than the phase comb reaches back (beats x slowest period)
         reach = beats_in_phase_comb * 60.0 / MIN_BPM + 1.0
         self._envelope = np.zeros(int(reach * self.frame_rate) + 4)
+        # per frame, in rings like the envelope's (written a batch at a time): band-group flux, log-mel
+        # bands and log chroma, which the bar features read once per beat
+        self._frame_features = np.zeros((self._envelope.size, self.onsets.features.shape[1]))
+        bands = self._frame_features.shape[1] - len(BAND_GROUPS) - 12
+        self._last_spectrum = np.zeros(bands)  # the mean log-mel of the beat before
+        self._last_chroma = np.zeros((2, 12))  # the centred, unit chroma of the two beats before
         self._pending = np.zeros(self.hop, np.float32)
         self.reset()
 
@@ -260,7 +389,12 @@ class BeatTracker:
         """Forget everything: the next ``process`` starts a new stream."""
         self.onsets.reset()
         self.tempo.reset()
+        self.bars.reset()
         self._envelope[:] = 0.0
+        self._frame_features[:] = 0.0
+        self._beat_frame = 0  # the first frame of the beat now playing
+        self._last_spectrum[:] = 0.0
+        self._last_chroma[:] = 0.0
         self._raw_before = self._raw_last = 0.0  # the two newest raw envelope values
         self._filled = 0
         self._frames = 0
@@ -312,7 +446,9 @@ class BeatTracker:
                 hops[broken] = 0.0
                 for i in broken:
                     powers[i] = 0.0
-            for power, (flux, low_flux) in zip(powers, self.onsets.process(hops).tolist()):
+            fluxes = self.onsets.process(hops).tolist()
+            self._keep_features(self.onsets.features)
+            for power, (flux, low_flux) in zip(powers, fluxes):
                 states.append(self._step(power / hop, flux, low_flux))
         self._pending[:rest.size] = rest
         self._filled = rest.size
@@ -330,7 +466,7 @@ class BeatTracker:
         else:
             self._silent_hops += 1
         self._store_envelope(flux + self._low_weight * low_flux)
-        self.tempo.push(flux)
+        self.tempo.push(flux + self._tempo_low_weight * low_flux)
         if self._frames % self._tempo_every == 0:
             self.tempo.update()
         period = self.tempo.period * self.hop  # samples
@@ -345,6 +481,7 @@ class BeatTracker:
                 self._next_beat += period
             self._locked = True
             self._corrected = True
+            self.bars.reset()
 
         fired = False
         beat_sample: int | None = None
@@ -357,6 +494,7 @@ class BeatTracker:
                 if activity > 0.0:
                     fired = True
                     beat_sample = round(self._next_beat)
+                self._bar_step()
                 self._last_beat = self._next_beat
                 self._next_beat = self._last_beat + period
                 self._corrected = False
@@ -371,7 +509,42 @@ class BeatTracker:
             confidence = phase = 0.0
             next_beat = now + int(period)
         bpm = 60.0 * self.sample_rate / period
-        return BeatState(now, fired, beat_sample, bpm, confidence, next_beat, phase)
+        position = self.bars.position
+        return BeatState(now, fired, beat_sample, bpm, confidence, next_beat, phase,
+                         fired and position == 1, position, self.bars.meter)
+
+    def _keep_features(self, features: np.ndarray) -> None:
+        """Store a batch's per-hop bar features in the ring, at the frames its hops will have."""
+        ring = self._frame_features
+        first = self._frames % ring.shape[0]
+        if first + features.shape[0] <= ring.shape[0]:
+            ring[first:first + features.shape[0]] = features
+        else:
+            ring[(first + np.arange(features.shape[0])) % ring.shape[0]] = features
+
+    def _bar_step(self) -> None:
+        """At a grid beat: hand the bar tracker the features of the beat that just ended."""
+        ring = self._frame_features
+        groups = len(BAND_GROUPS)
+        played = ring[np.arange(self._beat_frame, max(self._frames, self._beat_frame + 1)) % ring.shape[0]]
+        self._beat_frame = self._frames
+        mean = played[:, groups:-12].mean(axis=0)
+        moved = np.abs(mean - self._last_spectrum)
+        change = [float(moved[first:last].sum()) for first, last in BAND_GROUPS]
+        low = BAND_GROUPS[0][1]
+        bass = float(mean[:low].mean() - self._last_spectrum[:low].mean())
+        chroma = played[:, -12:].mean(axis=0)
+        chroma -= chroma.mean()
+        chroma /= max(float(np.linalg.norm(chroma)), 1e-9)
+        harmony = (1.0 - self._last_chroma @ chroma).tolist()  # against one and two beats before
+        self._last_spectrum[:] = mean
+        self._last_chroma[1] = self._last_chroma[0]
+        self._last_chroma[0] = chroma
+        origin = (self._clock - self._frames * self.hop) / self.hop
+        frame = round((self._last_beat + self._latency) / self.hop - 1.0 - origin)
+        near = np.arange(max(frame - 2, 0), max(min(frame + 3, self._frames), 1)) % ring.shape[0]
+        accent = ring[near, :groups].max(axis=0).tolist()
+        self.bars.process(np.asarray(accent + change + harmony + [bass]), round(self._last_beat))
 
     def _store_envelope(self, value: float) -> None:
         """Keep the beat envelope, lightly smoothed (1-2-1) so a beat one hop early or late still counts."""

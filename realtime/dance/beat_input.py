@@ -6,9 +6,10 @@ from realtime.dance.runtime import BeatPhase
 
 
 class BeatClock:
-    """Collects BeatStates (any object with sample, beat, bpm, phase, next_beat_sample) and answers,
-    for each video-frame boundary, whether a beat fired since the previous boundary and the phase to
-    the next beat at that boundary (extrapolated from the latest state the tracker has produced).
+    """Collects BeatStates (any object with sample, beat, bpm, phase, next_beat_sample, and optionally
+    downbeat, bar_position, meter) and answers, for each video-frame boundary, whether a beat (and a
+    downbeat) fired since the previous boundary, the phase to the next beat at that boundary
+    (extrapolated from the latest state the tracker has produced) and the place in the bar.
     """
 
     def __init__(self, sample_rate: int, default_bpm: float = 120.0) -> None:
@@ -34,11 +35,12 @@ class BeatClock:
         States come in clock order (the tracker's), so those due are a prefix of the pending list."""
         pending = self._pending
         due = 0
-        fired = False
+        fired = downbeat = False
         for state in pending:
             if state.sample > boundary:
                 break
             fired = fired or bool(state.beat)
+            downbeat = downbeat or bool(getattr(state, "downbeat", False))
             due += 1
         if due:
             self._latest = pending[due - 1]
@@ -49,4 +51,5 @@ class BeatClock:
         period = 60.0 / state.bpm * self.sample_rate
         last_beat = state.next_beat_sample - period
         phase = (boundary - last_beat) / period
-        return BeatPhase(fired, float(min(max(phase, 0.0), 1.0)), 60.0 / state.bpm)
+        return BeatPhase(fired, float(min(max(phase, 0.0), 1.0)), 60.0 / state.bpm, downbeat,
+                         int(getattr(state, "bar_position", 1)), int(getattr(state, "meter", 4)))
