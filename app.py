@@ -339,13 +339,6 @@ def build_show(args: argparse.Namespace, scratch: Path, opened: ExitStack) -> Sh
     if args.control_port:
         control = ControlListener(port=args.control_port, open_to_network=args.control_open)
         opened.callback(control.close)
-    bvh = None
-    if args.bvh is not None:
-        from realtime.bvh import BvhRig, BvhSink, BvhWriter
-
-        bvh = BvhSink(BvhWriter(args.bvh, BvhRig(runtime.skeleton.lengths), args.fps))
-        opened.callback(bvh.close)
-        sinks.append(bvh)
     capture = None
     if args.record is not None and audio_path is None:  # live: the video gets the audio heard
         capture = AudioCapture(scratch / "captured.wav", source.sample_rate)
@@ -353,6 +346,13 @@ def build_show(args: argparse.Namespace, scratch: Path, opened: ExitStack) -> Sh
     engine = Engine(source, runtime, fps=args.fps, style=args.style, control=control, link=link, sinks=sinks,
                     audio_sinks=[capture] if capture is not None else None)
     outcome.stop = engine.stop
+    bvh = None
+    if args.bvh is not None:  # an output file: opened once everything else is
+        from realtime.bvh import BvhRig, BvhSink, BvhWriter
+
+        bvh = BvhSink(BvhWriter(args.bvh, BvhRig(runtime.skeleton.lengths), args.fps))
+        opened.callback(bvh.close)
+        engine.sinks.append(bvh)
     return Show(engine, source, label, stage, recorder, feed, control, audio_path, bvh, capture, outcome)
 
 
@@ -512,8 +512,8 @@ def summary(result: dict, args: argparse.Namespace, feed=None) -> str:
                      f"other peers at most; session {clock['session_bpm']} BPM")
     if feed is not None:
         lines += [f"  {target.summary_line()}" for target in feed.stats]
-    if args.record is not None:
-        lines.append(f"  video: {args.record}")
+    if result.get("video"):
+        lines.append(f"  video: {result['video']}")
     if args.bvh is not None:
         lines.append(f"  BVH: {args.bvh} ({result['frames']} frames, centimetres)")
     if args.out is not None:
@@ -577,6 +577,7 @@ def finish(show: Show, args: argparse.Namespace, result: dict) -> int:
     if args.record is not None:
         try:
             record_video(show, args)
+            result["video"] = str(args.record)
         except (RuntimeError, OSError, ValueError) as error:
             outcome.fail(f"--record {args.record}: {error}")
         except Interrupted as stop:

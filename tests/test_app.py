@@ -34,6 +34,19 @@ def model() -> Path:
     return path
 
 
+def wait_for_frames(out: Path, frames: int, timeout: float = 90.0) -> None:
+    """Until the running show's report.json counts `frames` (start-up takes seconds on a busy machine)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            if json.loads((out / "report.json").read_text())["frames"] >= frames:
+                return
+        except (OSError, ValueError, KeyError):
+            pass
+        time.sleep(0.1)
+    raise AssertionError(f"the show did not reach {frames} frames in {timeout} s")
+
+
 def run_app(*args: str, env: dict | None = None, timeout: float = 120) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, str(APP), *args], capture_output=True, text=True,
                           timeout=timeout, env=env or os.environ.copy(), cwd=REPO)
@@ -143,7 +156,7 @@ def test_interrupted_show_leaves_valid_files(tmp_path: Path, groove_file: Path, 
                                 "--model", str(model), "--osc", "none", "--control-port", "0",
                                 "--out", str(out)], cwd=REPO, stdout=subprocess.PIPE,
                                stderr=subprocess.PIPE, text=True)
-    time.sleep(4.0)  # paced at real time: about 3 s of dance
+    wait_for_frames(out, 50)  # paced at real time: about 2 s of dance
     process.send_signal(signal.SIGTERM)
     stdout, stderr = process.communicate(timeout=30)
     assert process.returncode == 143, stderr
@@ -181,7 +194,7 @@ def test_control_messages_apply_and_floods_are_counted(tmp_path: Path, groove_fi
                                 "--model", str(model), "--osc", f"127.0.0.1:{listener.port}",
                                 "--control-port", str(control_port), "--out", str(tmp_path / "out")],
                                cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    time.sleep(2.5)
+    wait_for_frames(tmp_path / "out", 25)
     rng = np.random.default_rng(0)
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as flood:
         for _ in range(2000):
@@ -229,7 +242,7 @@ def test_capture_device_lost_and_back(tmp_path: Path, model: Path) -> None:
                                cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                                env=server.env())
     try:
-        time.sleep(4.0)
+        wait_for_frames(out, 50)
         server.stop()
         time.sleep(3.0)
         during = json.loads((out / "report.json").read_text())

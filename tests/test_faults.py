@@ -315,8 +315,9 @@ def test_a_video_that_cannot_be_written_at_the_end(tmp_path: Path, song: Path, m
     stdout, stderr = process.communicate(timeout=120)
     assert process.returncode == 2, stderr
     assert "Traceback" not in stderr and len(error_lines(stderr)) == 1
-    assert f"--record {folder / 'show.mp4'}: " in error_lines(stderr)[0]
-    assert "danced 75 frames" in stdout
+    assert f"--record {folder / 'show.mp4'}: ffmpeg failed: " in error_lines(stderr)[0]
+    assert "No such file or directory" in error_lines(stderr)[0]
+    assert "danced 75 frames" in stdout and "video:" not in stdout
     report = json.loads((tmp_path / "out" / "report.json").read_text())
     assert report["ended"] == "error" and "--record" in report["error"]
 

@@ -81,6 +81,7 @@ class Mp4Writer:
         command += ["-c:v", "libx264", "-preset", "veryfast", "-crf", str(crf), "-pix_fmt", "yuv420p",
                     "-movflags", "+faststart", str(path)]
         self._process = subprocess.Popen(command, stdin=subprocess.PIPE, stderr=subprocess.PIPE)
+        self._failure: str | None = None
 
     def write(self, image: np.ndarray) -> None:
         if image.shape != (self.size[1], self.size[0], 3):
@@ -92,22 +93,30 @@ class Mp4Writer:
         self.frames += 1
 
     def close(self) -> None:
-        """Finishes the file; raises RuntimeError with ffmpeg's message if it failed."""
-        if self._process.stdin and not self._process.stdin.closed:
-            try:
-                self._process.stdin.close()
-            except BrokenPipeError:
-                pass
-        stderr = self._process.stderr.read().decode(errors="replace") if self._process.stderr else ""
-        if self._process.wait() != 0:
-            lines = [line for line in stderr.strip().splitlines() if line.strip()]
-            raise RuntimeError(f"ffmpeg failed: {lines[-1] if lines else 'exit ' + str(self._process.returncode)}")
+        """Finishes the file; raises RuntimeError with ffmpeg's message if it failed (again on
+        every later call: a failed write closes the writer, and the `with` block closes it too)."""
+        if self._failure is None and self._process.returncode is None:
+            if self._process.stdin and not self._process.stdin.closed:
+                try:
+                    self._process.stdin.close()
+                except BrokenPipeError:
+                    pass
+            stderr = self._process.stderr.read().decode(errors="replace") if self._process.stderr else ""
+            if self._process.wait() != 0:
+                lines = [line for line in stderr.strip().splitlines() if line.strip()]
+                self._failure = f"ffmpeg failed: {lines[-1] if lines else 'exit ' + str(self._process.returncode)}"
+        if self._failure is not None:
+            raise RuntimeError(self._failure)
 
     def __enter__(self) -> Mp4Writer:
         return self
 
-    def __exit__(self, *exc: object) -> None:
-        self.close()
+    def __exit__(self, exc_type: type | None, *exc: object) -> None:
+        try:
+            self.close()
+        except RuntimeError:
+            if exc_type is None:
+                raise  # otherwise the error on its way already says it
 
 
 def render_poses(poses: np.ndarray, *, size: tuple[int, int] = (1280, 720), fps: float = 25.0,
