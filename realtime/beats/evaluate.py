@@ -160,6 +160,17 @@ def tempo_level(reference: np.ndarray, estimate: np.ndarray) -> str:
     return "other"
 
 
+def lock_on(reference: np.ndarray, estimate: np.ndarray, run: int = 4) -> float:
+    """Seconds from the first annotated beat to the first of ``run`` estimated beats in a row that each
+    match an annotated beat (+-70 ms); inf if that never happens."""
+    if reference.size == 0 or estimate.size < run:
+        return math.inf
+    hit = np.min(np.abs(estimate[:, None] - reference[None, :]), axis=1) <= 0.07
+    streak = np.convolve(hit.astype(int), np.ones(run, int), mode="valid") == run
+    first = int(np.argmax(streak)) if streak.any() else -1
+    return float(estimate[first] - reference[0]) if first >= 0 else math.inf
+
+
 def reference_meter(beats: np.ndarray, downbeats: np.ndarray) -> int:
     """Beats per bar of an annotation: the most common count of beats between downbeats."""
     counts = np.diff(np.searchsorted(beats + 1e-3, downbeats))
@@ -172,7 +183,8 @@ def score(reference: np.ndarray, tracked: Tracked, downbeats: np.ndarray | None)
     est = mir_eval.beat.trim_beats(np.asarray(tracked.beats, float))
     cmlc, cmlt, amlc, amlt = mir_eval.beat.continuity(ref, est)
     result: dict[str, float | str | int] = {"F": mir_eval.beat.f_measure(ref, est), "CMLt": cmlt, "AMLt": amlt,
-                                            "level": tempo_level(ref, est)}
+                                            "level": tempo_level(ref, est),
+                                            "lock_s": lock_on(np.asarray(reference, float), np.asarray(tracked.beats, float))}
     late = np.asarray(tracked.beats) >= 5.0
     if tracked.meters.size and late.any():
         result["meter"] = int(Counter(tracked.meters[late].tolist()).most_common(1)[0][0])
@@ -195,6 +207,7 @@ def summarise(per_clip: dict[str, dict], system: str) -> dict[str, float | int]:
     mean: dict[str, float | int] = {m: float(np.mean([r[m] for r in rows])) for m in ("F", "CMLt", "AMLt")}
     mean["clips"] = len(rows)
     mean["wrong_level"] = sum(r["level"] != "1" for r in rows)
+    mean["lock_s_median"] = float(np.median([r["lock_s"] for r in rows]))
     with_bars = [r for r in rows if "downbeat_F" in r]
     if with_bars:
         mean["downbeat_F"] = float(np.mean([r["downbeat_F"] for r in with_bars]))
@@ -225,15 +238,15 @@ def evaluate_set(clips: list[Clip], with_aubio: bool = True, make: Callable[[int
 
 
 def markdown(results: dict[str, dict]) -> str:
-    lines = ["| set | clips | system | F (±70 ms) | CMLt | AMLt | wrong tempo level | downbeat F | meter right |",
-             "|---|---|---|---|---|---|---|---|---|"]
+    lines = ["| set | clips | system | F (±70 ms) | CMLt | AMLt | wrong tempo level | lock-on (median) | downbeat F "
+             "| meter right |", "|---|---|---|---|---|---|---|---|---|---|"]
     for name, result in results.items():
         for system, m in result["mean"].items():
             label = {"ours": "**choreo online**", "aubio": "aubio `tempo` online"}.get(system, system)
             bars = (f"{m['downbeat_F']:.3f} ({m['bar_clips']} clips) | {m['meter_right']} of {m['bar_clips']}"
                     if "downbeat_F" in m else "– | –")
             lines.append(f"| {name} | {m['clips']} | {label} | {m['F']:.3f} | {m['CMLt']:.3f} | {m['AMLt']:.3f} "
-                         f"| {m['wrong_level']} of {m['clips']} | {bars} |")
+                         f"| {m['wrong_level']} of {m['clips']} | {m['lock_s_median']:.1f} s | {bars} |")
     return "\n".join(lines)
 
 

@@ -3,12 +3,14 @@
 Stages (each with ``process``/``reset``, usable on a live stream or a file alike):
 
 * ``OnsetEnvelope``  aubio's phase-vocoder magnitudes (numpy's FFT, every hop of a block at once) + mel
-  filterbank, log-compressed spectral flux: one value per hop.
+  filterbank, log-compressed spectral flux: one value per hop (and a log chroma, per hop, for the bars).
 * ``TempoEstimator`` exponentially forgetting autocorrelation of the envelope, read through a comb at
   half-period steps (0.5 ... 4 periods) of each candidate, so a candidate must also be divisible in two:
   this rejects the 3:2 and 4:3 errors that a plain multiples-only comb makes on music with a dense
-  eighth-note grid. Weighted by a wide log-Gaussian dance-tempo prior (the octave choice), with
+  eighth-note grid. Weighted by a wide log-Gaussian tempo prior around 100 BPM (the octave choice), with
   sub-state interpolation (no BPM bias) and hysteresis against octave flips.
+* ``BarTracker``     meter (3 or 4) and the bar's first beat from a few features of each beat and a small
+  logistic model (``bar_model.json``), in decaying per-meter slots.
 * ``BeatTracker``    a beat grid that is predicted ahead of time and fires when the sample clock reaches the
   predicted beat; half a beat after each beat it re-estimates the phase from a comb over the last 16 beats
   of the envelope (low bands counted twice) and pulls the next beat towards it (a PLL). A different phase
@@ -287,7 +289,6 @@ class BarTracker:
         self._slot_margin = slot_margin
         self._means = np.zeros(self.N_FEATURES)
         self._recent = np.zeros((self.CONTEXT, self.N_FEATURES))  # normalised features, oldest first
-        self._recent_at = [0] * self.CONTEXT  # and the samples of those beats
         self.reset()
 
     def reset(self) -> None:
@@ -295,6 +296,7 @@ class BarTracker:
         self._first = {m: 0 for m in self.METERS}
         self._means[:] = 0.0
         self._recent[:] = 0.0
+        self._recent_at = [0] * self.CONTEXT  # the samples of those beats
         self._beats = 0  # grid beats so far
         self.meter = 4
         self.position = 1
@@ -327,6 +329,7 @@ class BarTracker:
         return self.position, self.meter
 
     def _score(self, beat: int, logit: float) -> None:
+        """Add one beat's downbeat score to its slot under each meter; re-pick the bar start and meter."""
         contrast = {}
         for meter, slots in self._slots.items():
             slot = beat % meter
