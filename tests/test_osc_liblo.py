@@ -34,7 +34,8 @@ def real_poses(count: int) -> np.ndarray:
 
 def frames_from(poses: np.ndarray) -> list[FeedFrame]:
     return [FeedFrame(index=100 + i, time=i / 25, pose=pose, phase=(i % 5) / 5, tempo=96.5 + i,
-                      style=STYLES[i % 4], beat=BeatEvent(i, 96.5 + i, 0.75) if i % 3 == 0 else None)
+                      style=STYLES[i % 4],
+                      beat=BeatEvent(i, 96.5 + i, 0.75, i // 3 % 3 + 1, 3) if i % 3 == 0 else None)
             for i, pose in enumerate(poses)]
 
 
@@ -59,7 +60,7 @@ def group_by_frame(lines: list[list[str]], prefix: str) -> dict[int, list[list[s
 def decode_dumped_frame(messages: list[list[str]], schema: str, prefix: str) -> dict:
     pose = np.full((N_JOINTS, 3), np.nan)
     quats = np.full((N_JOINTS - 1, 4), np.nan)
-    out: dict = {"timetags": {m[0] for m in messages}, "beat": None}
+    out: dict = {"timetags": {m[0] for m in messages}, "beat": None, "bar": None}
     for fields in messages:
         address, types, args = fields[1], fields[2], fields[3:]
         if address == f"{prefix}/frame":
@@ -83,6 +84,9 @@ def decode_dumped_frame(messages: list[list[str]], schema: str, prefix: str) -> 
         elif address == f"{prefix}/beat":
             assert types == "iff"
             out["beat"] = (int(args[0]), float(args[1]), float(args[2]))
+        elif address == f"{prefix}/bar":
+            assert types == "ii"
+            out["bar"] = (int(args[0]), int(args[1]))
         elif address == f"{prefix}/phase":
             out["phase"] = float(args[0])
         elif address == f"{prefix}/tempo":
@@ -134,9 +138,10 @@ def test_oscdump_receives_the_poses_sent(schema_name: str, orientations: bool, s
         assert got["style"] == frame.style
         np.testing.assert_array_equal(got["weights"], [float(s == frame.style) for s in STYLES])
         if frame.beat is None:
-            assert got["beat"] is None
+            assert got["beat"] is None and got["bar"] is None
         else:
             assert got["beat"][0] == frame.beat.index
+            assert got["bar"] == (frame.beat.bar_position, frame.beat.meter)
             assert got["beat"][1:] == pytest.approx((frame.beat.bpm, frame.beat.confidence), abs=1e-4)
         if orientations:
             np.testing.assert_allclose(got["quats"], bone_quaternions(frame.pose), atol=PRINT_TOLERANCE)

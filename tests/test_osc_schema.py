@@ -32,7 +32,7 @@ def test_every_packet_fits_and_parses(schema_name: str, orientations: bool, pref
     schema = make_schema(schema_name, prefix, orientations)
     pose = np.random.default_rng(1).normal(size=(N_JOINTS, 3)).astype(np.float32)
     frame = FeedFrame(index=2**31 - 1, time=12345.678, pose=pose, phase=0.25, tempo=174.0, style="waltz",
-                      beat=BeatEvent(99, 174.0, 1.0) if with_beat else None)
+                      beat=BeatEvent(99, 174.0, 1.0, 3, 3) if with_beat else None)
     timetag = ntp_timetag(1_800_000_000.5)
     packets = schema.encode(frame, timetag)
     assert all(len(packet) <= MAX_PACKET_BYTES for packet in packets), [len(p) for p in packets]
@@ -47,17 +47,28 @@ def test_every_packet_fits_and_parses(schema_name: str, orientations: bool, pref
     addresses = [m.address for m in messages]
     assert len(addresses) == len(set(addresses)) or schema_name == "osceleton"
     per_frame_messages = 1 if schema_name == "flat" else N_JOINTS  # pose
-    per_frame_messages += 4 + with_beat  # phase, tempo, style, weights (+ beat)
+    per_frame_messages += 4 + 2 * with_beat  # phase, tempo, style, weights (+ beat, bar)
     if orientations:
         per_frame_messages += 1 if schema_name == "flat" else len(BONE_JOINTS)
     assert len(messages) == per_frame_messages
     by_address = {m.address: m.params for m in messages}
     assert by_address[f"{prefix}/style"] == ["waltz"]
     assert by_address[f"{prefix}/style/weights"] == [0.0, 0.0, 0.0, 1.0]
+    if with_beat:
+        assert by_address[f"{prefix}/beat"] == [99, 174.0, 1.0]
+        assert by_address[f"{prefix}/bar"] == [3, 3]  # the third beat of a 3/4 bar
+    else:
+        assert f"{prefix}/bar" not in by_address
     if schema_name == "flat":
         np.testing.assert_array_equal(np.float32(by_address[f"{prefix}/pose"]), pose.reshape(-1))
     if orientations and schema_name == "flat":
         np.testing.assert_array_equal(np.float32(by_address[f"{prefix}/orient"]), bone_quaternions(pose).reshape(-1))
+
+
+def test_a_beat_without_a_known_bar_sends_no_bar_message() -> None:
+    frame = FeedFrame(index=1, time=0.04, pose=np.zeros((N_JOINTS, 3), np.float32), beat=BeatEvent(5, 120.0, 0.9))
+    addresses = [m.address for packet in make_schema("flat").encode(frame, 1) for m in flatten(packet)]
+    assert "/choreo/beat" in addresses and "/choreo/bar" not in addresses
 
 
 def test_own_encoder_matches_python_osc_bytes_and_decoder_reads_them() -> None:

@@ -23,7 +23,7 @@ def make_frames(count: int) -> list[FeedFrame]:
     rng = np.random.default_rng(3)
     poses = rng.normal(0.0, 1.0, size=(count, N_JOINTS, 3)).astype(np.float32)
     return [FeedFrame(index=i, time=i * 0.04, pose=poses[i], phase=0.1 * i, tempo=128.0, style=STYLES[1],
-                      beat=BeatEvent(i, 128.0, 0.5) if i == 2 else None) for i in range(count)]
+                      beat=BeatEvent(i, 128.0, 0.5, 2, 4) if i == 2 else None) for i in range(count)]
 
 
 class PythonOscReceiver:
@@ -57,9 +57,9 @@ def test_python_osc_server_round_trip_to_two_targets(schema: str) -> None:
             for frame in frames:
                 feed.process(frame, unix_time=time.time() - 1)
         bundles = [feed.schema.encode(frame, 1) for frame in frames]
-        # frame, pose message(s), phase, tempo, style, weights; + the beat; + P/frame again per extra bundle
+        # frame, pose message(s), phase, tempo, style, weights; + the beat and bar; + P/frame again per extra bundle
         per_frame = {"flat": 6, "joints": 26, "osceleton": 26}[schema]
-        expected = len(frames) * per_frame + 1 + sum(len(b) - 1 for b in bundles)
+        expected = len(frames) * per_frame + 2 + sum(len(b) - 1 for b in bundles)
         for receiver in receivers:
             receiver.wait_for(expected)
             assert len(receiver.messages) == expected
@@ -78,6 +78,8 @@ def test_python_osc_server_round_trip_to_two_targets(schema: str) -> None:
                     poses[current][JOINT_NAMES.index(args[0])] = args[2:]
                 elif address == "/choreo/beat":
                     assert current == 2 and args[0] == 2 and args[1] == 128.0 and args[2] == 0.5
+                elif address == "/choreo/bar":
+                    assert current == 2 and args == (2, 4)
                 elif address == "/choreo/style":
                     assert args == ("rumba",)
             for frame in frames:

@@ -44,7 +44,7 @@ class BeatClock:
         position = frame_index / self.frames_per_beat
         beat = int(position)
         fired = frame_index == 0 or int((frame_index - 1) / self.frames_per_beat) != beat
-        return position - beat, BeatEvent(beat, self.bpm, 1.0) if fired else None
+        return position - beat, BeatEvent(beat, self.bpm, 1.0, beat % 4 + 1, 4) if fired else None  # 4/4 bars
 
 
 def replay(poses: np.ndarray, feed: OscFeed, fps: float, loop: bool, bpm: float, style: str) -> int:

@@ -49,6 +49,7 @@ FEED_ADDRESSES: tuple[tuple[str, str, str, str], ...] = (
     ("P/joint/<name>", "fff", "x y z of one joint (m, y up)", "every frame, 21 messages, `joints`"),
     ("/joint", "sifff", "joint name, user (1), x y z — OSCeleton layout, no prefix", "every frame, 21 messages, `osceleton`"),
     ("P/beat", "iff", "beat index, tempo in BPM, confidence 0..1", "only on frames where a beat fires"),
+    ("P/bar", "ii", "the beat in the bar (1 = downbeat .. meter), meter (beats per bar: 3 or 4)", "with each beat, when the bar is known"),
     ("P/phase", "f", "beat phase 0..1 (0 = on the beat)", "every frame"),
     ("P/tempo", "f", "current tempo estimate in BPM (0 = none yet)", "every frame"),
     ("P/style", "s", "dominant style: cha-cha, rumba, tango or waltz", "every frame"),
@@ -77,6 +78,8 @@ class BeatEvent:
     index: int
     bpm: float
     confidence: float
+    bar_position: int = 0  # 1 on the downbeat .. meter; 0: not known (no P/bar is sent)
+    meter: int = 0  # beats per bar
 
 
 @dataclass(frozen=True)
@@ -163,6 +166,7 @@ class FeedSchema:
         self.max_packet_bytes = max_packet_bytes
         self._frame_header = osc_string(f"{prefix}/frame") + osc_string(",if")
         self._beat_header = osc_string(f"{prefix}/beat") + osc_string(",iff")
+        self._bar_header = osc_string(f"{prefix}/bar") + osc_string(",ii")
         self._phase_tempo = (osc_string(f"{prefix}/phase") + osc_string(",f"),
                              osc_string(f"{prefix}/tempo") + osc_string(",f"))
         self._weights = FloatMessage(f"{prefix}/style/weights", len(STYLES))
@@ -182,6 +186,8 @@ class FeedSchema:
         if frame.beat is not None:
             elements.append(self._beat_header + struct.pack(
                 ">iff", frame.beat.index, frame.beat.bpm, frame.beat.confidence))
+            if frame.beat.bar_position:
+                elements.append(self._bar_header + struct.pack(">ii", frame.beat.bar_position, frame.beat.meter))
         elements.append(self._phase_tempo[0] + struct.pack(">f", frame.phase))
         elements.append(self._phase_tempo[1] + struct.pack(">f", frame.tempo))
         elements.append(self._style_messages[frame.style])
