@@ -101,3 +101,36 @@ def test_cli_rejects_bad_input_with_one_line(tmp_path: Path) -> None:
 def test_evaluate_without_data_says_so(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     assert evaluate.main(["--data", str(tmp_path), "--json", str(tmp_path / "out.json")]) == 2
     assert "no beat data" in capsys.readouterr().err
+
+
+def test_evaluate_rejects_a_bad_bar_model_with_one_line(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    model = tmp_path / "bars.json"
+    model.write_text(json.dumps({"weights": [0.5, 1.0], "bias": 0.0}))
+    assert evaluate.main(["--data", str(tmp_path), "--bar-model", str(model)]) == 2
+    assert capsys.readouterr().err.strip() == f"error: cannot read bar model {model}: bar model needs 33 weights, has 2"
+
+
+def test_train_bars_learns_the_bar_of_an_accented_click_track(tmp_path: Path) -> None:
+    """The training command on a one-clip set (the layout of beats-dev) fits a model that finds its bars."""
+    from test_beats_tracker import bar_track
+
+    from realtime.beats import train_bars
+    from realtime.beats.tracker import BeatTracker, load_bar_model
+
+    rate, bpm = 22050, 100.0
+    folder = tmp_path / "data" / "beats-dev"
+    folder.mkdir(parents=True)
+    signal, bar_starts = bar_track(4, bpm, 40.0, rate)
+    sf.write(folder / "clicks.flac", signal, rate)
+    np.savetxt(folder / "clicks.beats", np.arange(0.0, 40.0, 60.0 / bpm))
+    np.savetxt(folder / "clicks.downbeats", bar_starts)
+    out = tmp_path / "bars.json"
+    assert train_bars.main(["--data", str(tmp_path), "--out", str(out)]) == 0
+    model = load_bar_model(out)
+    assert model["trained_on"] == {"dev": 1, "gtzan": 0, "tang": 0} and model["beats"] > 50
+    tracker = BeatTracker(rate, bar_model=model)
+    test_signal, test_bars = bar_track(4, 120.0, 30.0, rate)  # another tempo than the training clip's
+    states = tracker.process(test_signal, 0)
+    downbeats = np.asarray([s.beat_sample / rate for s in states if s.downbeat and 15.0 < s.sample / rate < 29.9])
+    assert len(downbeats) >= 6
+    assert np.all(np.min(np.abs(downbeats[:, None] - test_bars[None, :]), axis=1) < 0.05)

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import functools
 import json
 import math
 import os
@@ -34,7 +35,7 @@ import soundfile as sf
 from scipy.signal import resample_poly
 
 from realtime.audio import FileSource
-from realtime.beats.tracker import BeatTracker, analysis_window, default_hop, load_bar_model
+from realtime.beats.tracker import BarTracker, BeatTracker, analysis_window, default_hop, load_bar_model
 
 BLOCK = 1024  # samples per block handed to the trackers, like a live source
 SET_NAMES = {"dev": "beats-dev", "gtzan": "beats-gtzan", "valid": "tang2018 valid", "train": "tang2018 train"}
@@ -279,6 +280,15 @@ def main(argv: list[str] | None = None) -> int:
     if unknown:
         print(f"error: unknown set {unknown[0]!r} (choose from {', '.join(SET_NAMES)})", file=sys.stderr)
         return 2
+    make: Callable[[int], BeatTracker] = BeatTracker
+    if args.bar_model:
+        try:
+            model = load_bar_model(args.bar_model)
+            BarTracker(model)  # the right number of weights
+        except (OSError, ValueError, KeyError, TypeError) as err:
+            print(f"error: cannot read bar model {args.bar_model}: {err}", file=sys.stderr)
+            return 2
+        make = functools.partial(BeatTracker, bar_model=model)
     sets = {SET_NAMES[k]: set_clips(args.data, k) for k in keys}
     sets = {k: v for k, v in sets.items() if v}
     if not sets:
@@ -289,14 +299,6 @@ def main(argv: list[str] | None = None) -> int:
             write_wavs(clips, args.wav_out)
         print(f"wrote {sum(map(len, sets.values()))} wav files to {args.wav_out}")
         return 0
-    make: Callable[[int], BeatTracker] = BeatTracker
-    if args.bar_model:
-        try:
-            model = load_bar_model(args.bar_model)
-        except (OSError, ValueError) as err:
-            print(f"error: cannot read bar model {args.bar_model}: {err}", file=sys.stderr)
-            return 2
-        make = lambda rate: BeatTracker(rate, bar_model=model)  # noqa: E731
     results = {name: evaluate_set(clips, not args.no_aubio, make, args.peers) for name, clips in sets.items()}
     print(markdown(results))
     args.json.parent.mkdir(parents=True, exist_ok=True)
