@@ -35,7 +35,8 @@ from models.data import DataMissing, load_dances, resolve_data_dir
 from models.generate import dance_to_audio
 from realtime.dance import DEFAULT_MODEL, DanceModelError, DanceRuntime
 from realtime.dance.matcher import MatchWeights
-from realtime.pose import decode, rotation_y
+from realtime.dance.motion_db import MotionDatabase, MotionDatabaseError
+from realtime.pose import Skeleton, decode, rotation_y
 
 FPS = 25
 EVAL_DIR = Path(__file__).resolve().parents[1] / "docs" / "evaluation"  # beside the docs that quote them
@@ -75,6 +76,19 @@ def summarise(dances: list[dict], reference_k: np.ndarray, reference_g: np.ndarr
         if len(periods) else float("nan"),
         "clips": len(clip_list),
     }
+
+
+def database_dances(train) -> list[dict]:
+    """The motion database's own dances, played straight through forward kinematics: the best
+    any output on the fixed skeleton can score (it has no marker noise, and mean bone lengths)."""
+    try:
+        db = MotionDatabase.load()
+    except MotionDatabaseError:
+        return []
+    skeleton = Skeleton(lengths=db.meta["link_lengths"])
+    beats = {d.id: d.beats for d in train}
+    return [{"positions": decode(db.features[db.dance_of_frame == i], skeleton), "beats": beats[name]}
+            for i, name in enumerate(db.dance_ids) if name in beats]
 
 
 def mean_pose_dance(train, skeleton, frames: int, rng) -> np.ndarray:
@@ -400,9 +414,11 @@ def main(argv=None) -> int:
     ref_g = np.stack([M.geometric_features(c) for c in ref_clips])
     items = [{"audio": root / "audio" / f"{d.id}.ogg", "beats": d.beats, "style": d.style,
               "frames": d.frames} for d in valid]
+    database_rows = database_dances(train)
     rows = {"ground truth (valid)": gt,
             "real-data floor (train dances)": [{"positions": d.positions, "beats": d.beats}
                                                for d in train],
+            "database floor (train dances played on the fixed skeleton)": database_rows,
             "mean pose (+1 mm jitter)": [{"positions": mean_pose_dance(train, skeleton, d.frames, rng),
                                           "beats": d.beats} for d in valid],
             "nearest-neighbour retrieval by music": [
@@ -431,6 +447,7 @@ def main(argv=None) -> int:
                           "frames": frames})
         items = [it for it in items if it["beats"] is not None and len(it["beats"]) > 2]
         folder_rows = {"real-data floor (valid dances vs train)": gt,
+                       "database floor (train dances played on the fixed skeleton)": database_rows,
                        "mean pose (+1 mm jitter)": [
                            {"positions": mean_pose_dance(train, skeleton, it["frames"], rng),
                             "beats": it["beats"]} for it in items]}

@@ -52,15 +52,22 @@ def body_joints(features: np.ndarray, skeleton: Skeleton) -> np.ndarray:
 FOOT_JOINTS = (13, 14, 15, 18, 19, 20)  # ankles, heels, toes
 
 
-def grounded(features: np.ndarray, positions: np.ndarray, skeleton: Skeleton) -> np.ndarray:
+def grounded(features: np.ndarray, positions: np.ndarray, skeleton: Skeleton,
+             smoothing_frames: float = 10.0) -> np.ndarray:
     """Features whose pelvis height puts the lowest foot joint where the capture had it.
 
     The fixed skeleton has the training set's mean link lengths; a dancer with longer legs,
     replayed on it from the captured pelvis height, floats (cha-cha and rumba by ~9 cm: both feet
-    15 cm up in a fifth of the frames). Shifting the height per frame keeps the feet on the floor."""
+    15 cm up in a fifth of the frames). The height shift that fixes it is smoothed (a Gaussian of
+    `smoothing_frames`): shifted frame by frame, the body jitters whenever the lowest joint passes
+    from one foot to the other (FID_k of the train dances against valid 38 instead of 22)."""
     out = np.array(features, np.float32)
     fk_low = body_joints(out, skeleton)[:, FOOT_JOINTS, 1].min(1)
-    out[:, HEIGHT] += positions[:, FOOT_JOINTS, 1].min(1) - fk_low
+    shift = positions[:, FOOT_JOINTS, 1].min(1) - fk_low
+    radius = int(3 * smoothing_frames)
+    kernel = np.exp(-0.5 * (np.arange(-radius, radius + 1) / smoothing_frames) ** 2)
+    padded = np.pad(shift, radius, mode="edge")
+    out[:, HEIGHT] += np.convolve(padded, kernel / kernel.sum(), mode="valid")
     return out
 
 
