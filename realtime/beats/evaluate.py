@@ -243,7 +243,8 @@ def markdown(results: dict[str, dict]) -> str:
              "| meter right |", "|---|---|---|---|---|---|---|---|---|---|"]
     for name, result in results.items():
         for system, m in result["mean"].items():
-            label = {"ours": "**choreo online**", "aubio": "aubio `tempo` online"}.get(system, system)
+            label = {"ours": "**choreo online**", "aubio": "aubio `tempo` online",
+                     "madmom_online": "madmom 0.16.1 online"}.get(system, f"`{system}`")
             bars = (f"{m['downbeat_F']:.3f} ({m['bar_clips']} clips) | {m['meter_right']} of {m['bar_clips']}"
                     if "downbeat_F" in m else "– | –")
             lines.append(f"| {name} | {m['clips']} | {label} | {m['F']:.3f} | {m['CMLt']:.3f} | {m['AMLt']:.3f} "
