@@ -1,7 +1,8 @@
 """The show engine: audio blocks in, one dancing frame per video frame out, on the audio sample clock.
 
 source -> StreamingMel + BeatTracker -> BeatClock -> DanceRuntime -> sinks (OSC feed, recorder,
-renderer timeline). Live capture and file replay (paced or as fast as possible) run this same
+renderer timeline); in auto mode (the default) StyleRecogniser, fed the same mel frames and tracker
+states, picks the style blend. Live capture and file replay (paced or as fast as possible) run this same
 object; only the source differs. The engine asks its source for the samples up to the next frame
 boundary, so it wakes once per video frame and does the frame in one burst (per device block, each
 wake-up paid the cold-cache cost of a shared machine again). When the capture device vanishes the engine keeps dancing an idle
@@ -24,6 +25,7 @@ from realtime.dance import BeatClock, BeatPhase, DanceRuntime, parse_style
 from realtime.link import LinkBeat
 from realtime.mel import MelConfig, StreamingMel
 from realtime.osc.control import ControlListener, ControlState
+from realtime.style import AUTO, StyleModelError, StyleRecogniser
 
 
 @dataclass(frozen=True)
@@ -67,6 +69,8 @@ class EngineStats:
     frame_costs_us: deque[float] = field(default_factory=lambda: deque(maxlen=100_000))
     last_bpm: float = 0.0
     sink_errors: int = 0
+    # what danced when: one entry each time the dominant style (or "blend") or its source changes
+    style_timeline: deque[dict] = field(default_factory=lambda: deque(maxlen=10_000))
 
     def cost_summary(self) -> dict:
         costs = np.asarray(self.frame_costs_us or [0.0])
@@ -79,7 +83,7 @@ class Engine:
     """Drives one show. `run()` loops until the source ends or `stop()`; `process_block` is the unit."""
 
     def __init__(self, source: FileSource | LiveSource, runtime: DanceRuntime, *, fps: int = 25,
-                 style: str | dict | None = None, control: ControlListener | None = None,
+                 style: str | dict | None = AUTO, control: ControlListener | None = None,
                  link: LinkBeat | None = None,
                  sinks: list[FrameSink] | None = None, audio_sinks: list[AudioSink] | None = None) -> None:
         self.source = source
@@ -92,8 +96,22 @@ class Engine:
         self.beat_clock = BeatClock(self.sample_rate)
         self.control = control
         self.state = ControlState()
-        initial = parse_style(style, runtime.styles)
+        auto = style is None or (isinstance(style, str) and style.strip().lower() == AUTO)
+        initial = parse_style(None if auto else style, runtime.styles)
         self.state.weights = {name: float(w) for name, w in zip(runtime.styles, initial)}
+        # The recogniser listens even while a style is given by hand, so `/style/auto` hands
+        # control back to a decision already made. Without a style model for this frame rate
+        # only hand-given styles work.
+        try:
+            self.recogniser: StyleRecogniser | None = StyleRecogniser(self.mel_config, runtime.styles)
+        except StyleModelError:
+            if auto:
+                raise
+            self.recogniser = None
+        self.state.auto = auto
+        self._auto_weights = np.full(len(runtime.styles), 1.0 / len(runtime.styles), np.float32)
+        self._auto_cached: np.ndarray | None = None
+        self._style_seen: tuple[str, bool] = ("", False)
         self.state.seed = runtime.seed
         self.link = link  # Ableton Link: publishes the tracker's beat, or gives the session's
         self.state.link_follow = link is not None and link.follow
@@ -193,8 +211,15 @@ class Engine:
 
     def _style(self) -> tuple[np.ndarray, tuple[float, ...], str]:
         """The blend as the runtime takes it, as the frame carries it, and the dominant style;
-        rebuilt only when the control weights change (building them cost a quarter of a frame's
-        engine overhead)."""
+        rebuilt only when the weights change (building them cost a quarter of a frame's engine
+        overhead). In auto mode the recogniser's weights (one read-only array until they move)."""
+        if self.state.auto:
+            weights = self._auto_weights
+            if weights is not self._auto_cached:
+                self._auto_cached = weights
+                self._style_key = ()
+                self._style_cache = (weights, tuple(weights.tolist()), self.runtime.styles[int(weights.argmax())])
+            return self._style_cache
         key = tuple(self.state.weights.items())
         if key != self._style_key:
             blend = self.state.blend
@@ -202,11 +227,31 @@ class Engine:
             weights.flags.writeable = False  # shared by every frame until the blend changes
             self._style_cache = (weights, tuple(weights.tolist()), self.state.style)
             self._style_key = key
+            self._auto_cached = None
         return self._style_cache
+
+    @property
+    def style_blend(self) -> dict[str, float]:
+        """The blend danced now, {style: weight} (the recogniser's in auto mode)."""
+        if self.state.auto:
+            return dict(zip(self.runtime.styles, self._auto_weights.tolist()))
+        return self.state.blend
+
+    def _note_style(self, time_s: float, style: str, style_weights: tuple[float, ...]) -> None:
+        """Adds to the style timeline when the dominant style (or "blend") or its source changes."""
+        label = style if max(style_weights) >= 0.5 else "blend"
+        if (label, self.state.auto) != self._style_seen:
+            self._style_seen = (label, self.state.auto)
+            self.stats.style_timeline.append({
+                "time_s": round(time_s, 2), "style": label, "source": "auto" if self.state.auto else "given",
+                "weights": dict(zip(self.runtime.styles, (round(w, 3) for w in style_weights)))})
 
     def _emit(self, index: int, mel_frame: np.ndarray, beat: BeatPhase, idle: bool, began: float) -> None:
         self._apply_control()
+        if self.recogniser is not None and not idle:
+            self._auto_weights = self.recogniser.process(mel_frame, self.beat_clock.latest)
         weights, style_weights, style = self._style()
+        self._note_style(index / self.fps, style, style_weights)
         if self.link is not None:
             self.link.follow = self.state.link_follow
             heard = self.beat_clock.latest
@@ -253,6 +298,9 @@ class Engine:
         if self.control is None:
             return
         self.state.update(self.control.poll())
+        if self.state.auto and self.recogniser is None:  # no style model for this frame rate
+            self.state.auto = False
+            self.state.rejected += 1
         if self.state.resets != self._seen_resets or self.state.seed != self.runtime.seed:
             self._seen_resets = self.state.resets  # a reset or a new seed: start a new dance
             self.runtime.reset(seed=self.state.seed)

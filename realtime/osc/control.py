@@ -27,14 +27,15 @@ _MAX_DATAGRAM = 4096
 _NUMERIC_TAGS = "ifdh"
 _SEED_MAX = 2**31 - 1
 
-CommandKind = Literal["style", "style_weight", "style_weights", "energy", "hold", "reset", "seed", "link_follow"]
+CommandKind = Literal["style", "style_weight", "style_weights", "style_auto", "energy", "hold", "reset", "seed",
+                      "link_follow"]
 
 
 @dataclass(frozen=True)
 class ControlCommand:
     """One validated command. `value` by kind: style → name; style_weight → (name, weight);
-    style_weights → 4 floats; energy → float; hold → bool; reset → None; seed → int;
-    link_follow → bool."""
+    style_weights → 4 floats; style_auto → None; energy → float; hold → bool; reset → None;
+    seed → int; link_follow → bool."""
 
     kind: CommandKind
     value: object = None
@@ -154,6 +155,8 @@ class ControlListener:
         if path == "style":
             style = normalise_style(message.args[0]) if message.type_tags == "s" else None
             return self._valid(style is not None, "style", style)
+        if path == "style/auto":  # any argument (a button sends one, a script may send none)
+            return ControlCommand("style_auto")
         if path.startswith("style/") and path != "style/weights":
             style = normalise_style(path[len("style/"):])
             if style is None:
@@ -219,7 +222,8 @@ class ControlState:
     """The merged effect of all commands so far: what the engine reads each frame.
 
     `weights` are the raw per-style values as last sent (so a slider per style keeps its own
-    position); `blend` is the same normalised to sum 1.
+    position); `blend` is the same normalised to sum 1. `auto`: the style recogniser picks the
+    blend instead; any style command ends that, `style_auto` brings it back.
     """
 
     weights: dict[str, float] = field(default_factory=lambda: {style: 1.0 for style in STYLES})
@@ -228,7 +232,8 @@ class ControlState:
     seed: int = 0
     resets: int = 0           # number of reset commands seen; the engine resets when it changes
     link_follow: bool = False  # dance to the Ableton Link session's beat (when Link is on)
-    rejected: int = 0         # weight changes refused because all weights would be 0
+    auto: bool = False         # the music picks the style (the engine's recogniser)
+    rejected: int = 0         # style changes refused: all weights 0, or auto with no style model
 
     @property
     def blend(self) -> dict[str, float]:
@@ -245,11 +250,14 @@ class ControlState:
         for command in commands:
             if command.kind == "style":
                 self.weights = {style: float(style == command.value) for style in STYLES}
+                self.auto = False
             elif command.kind == "style_weight":
                 name, weight = command.value
                 self._set_weights({**self.weights, name: weight})
             elif command.kind == "style_weights":
                 self._set_weights(dict(zip(STYLES, command.value)))
+            elif command.kind == "style_auto":
+                self.auto = True
             elif command.kind == "energy":
                 self.energy = float(command.value)
             elif command.kind == "hold":
@@ -266,3 +274,4 @@ class ControlState:
             self.rejected += 1
             return
         self.weights = weights
+        self.auto = False

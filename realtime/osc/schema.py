@@ -63,6 +63,7 @@ CONTROL_ADDRESSES: tuple[tuple[str, str, str, str], ...] = (
     ("P/style", "s", "cha-cha, rumba, tango, waltz (case, - and _ ignored)", "dance this style only (weights one-hot)"),
     ("P/style/<name>", "i or f", "0..1", "raw weight of one style (others kept); blend = weights / their sum; all-zero refused"),
     ("P/style/weights", "4 × (i or f)", "each 0..1, sum > 0", "all four blend weights, order cha-cha rumba tango waltz"),
+    ("P/style/auto", "any (or none)", "any argument", "hand the style back to the music (the recogniser; the default); any P/style command takes it again"),
     ("P/energy", "i or f", "0..2 (1 = as trained)", "movement amplitude / liveliness"),
     ("P/hold", "i, f, T or F", "0..1 (≥ 0.5 = on) or T/F", "1 freezes the pose (the feed keeps sending), 0 releases"),
     ("P/reset", "none, T, i or f", "no argument, T, or ≥ 0.5 (0/F = button release, ignored)", "restart the dancer from its rest state"),

@@ -1,0 +1,214 @@
+"""Train the style recogniser: `python -m models.train_style [--data DIR --out models/style.npz]`.
+
+Every train and valid song of the Tang 2018 set is streamed through the live analysis
+(`realtime.style.stream.analysed_frames` -> `StyleFeatures`, the show's own code), giving the
+feature vectors the classifier would see at each decision, from the first seconds on. A softmax
+regression is fitted on the **train** songs only (each song weighs the same within its style, each
+style the same). It is checked by a leave-one-song-out cross-validation on train (every train song
+classified by a model that never heard it, run through the live glide frame by frame) and on the
+5 valid songs; both results go into the model's metadata (`models/style.json`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from models.data import STYLES, DataMissing, data_hash, read_manifest, resolve_data_dir
+from realtime.audio import FileSource
+from realtime.mel import MelConfig
+from realtime.style.features import StyleFeatures
+from realtime.style.recogniser import DEFAULT_STYLE_MODEL, StyleGlide, StyleModel
+from realtime.style.stream import analysed_frames
+
+FPS = 25
+CHECK_AT_S = 15.0
+FIT_SECONDS = 30.0  # the decision is made in a song's first seconds: fit on what is heard then
+
+
+@dataclass
+class Song:
+    """One song's decisions: the frames at which features were due and the vectors there."""
+
+    id: str
+    style: str
+    frames: int
+    due: np.ndarray      # [n] frame index of each feature vector
+    vectors: np.ndarray  # [n, F]
+
+
+def song_features(path: Path, song_id: str, style: str, config: MelConfig) -> Song:
+    features = StyleFeatures(config)
+    due, vectors, frames = [], [], 0
+    with FileSource(path, block_size=FileSource.FAST_BLOCK, realtime=False) as source:
+        for frames, (mel, state) in enumerate(analysed_frames(source, FPS), start=1):
+            vector = features.process(mel, state)
+            if vector is not None:
+                due.append(frames - 1)
+                vectors.append(vector)
+    return Song(song_id, style, frames, np.asarray(due, int), np.asarray(vectors).reshape(len(due), features.size))
+
+
+def sample_weights(songs: list[Song]) -> np.ndarray:
+    """Each style weighs the same, and each song the same within its style."""
+    per_style = {s: sum(song.style == s for song in songs) for s in STYLES}
+    return np.concatenate([np.full(len(song.due), 1.0 / (per_style[song.style] * len(song.due) * len(STYLES)))
+                           for song in songs])
+
+
+def fit(songs: list[Song], l2: float, stride: int = 5, iterations: int = 15) -> StyleModel:
+    """Softmax regression (weighted cross-entropy + l2 on the standardised weights), by Newton's
+    method; fitted on every `stride`-th vector (one a second) of each song's first FIT_SECONDS."""
+    early = [s.due < FIT_SECONDS * FPS for s in songs]
+    thinned = [Song(s.id, s.style, s.frames, s.due[keep][::stride], s.vectors[keep][::stride])
+               for s, keep in zip(songs, early)]
+    x = np.concatenate([song.vectors for song in thinned])
+    y = np.concatenate([np.full(len(song.due), STYLES.index(song.style)) for song in thinned])
+    w = sample_weights(thinned)
+    w = w / w.sum()
+    mean = w @ x
+    scale = np.sqrt(w @ (x - mean) ** 2) + 1e-6
+    design = np.hstack([(x - mean) / scale, np.ones((len(x), 1))])
+    n, k = design.shape[1], len(STYLES)
+    onehot = np.eye(k)[y]
+    penalty = np.full(n, l2)
+    penalty[-1] = 1e-6  # (almost) no penalty on the bias
+    params = np.zeros((n, k))
+    for _ in range(iterations):
+        logits = design @ params
+        p = np.exp(logits - logits.max(axis=1, keepdims=True))
+        p /= p.sum(axis=1, keepdims=True)
+        grad = design.T @ ((p - onehot) * w[:, None]) + penalty[:, None] * params
+        hessian = np.zeros((n * k, n * k))
+        for a in range(k):
+            for b in range(a, k):
+                curvature = w * p[:, a] * ((a == b) - p[:, b])
+                block = (design * curvature[:, None]).T @ design
+                hessian[a * n:(a + 1) * n, b * n:(b + 1) * n] = block
+                hessian[b * n:(b + 1) * n, a * n:(a + 1) * n] = block
+        hessian += np.diag(np.tile(penalty, k))
+        step = np.linalg.solve(hessian, grad.T.reshape(-1)).reshape(k, n).T
+        params -= step
+        if np.abs(step).max() < 1e-6:
+            break
+    return StyleModel(STYLES, mean, scale, params[:-1], params[-1])
+
+
+def replay(model: StyleModel, song: Song) -> dict:
+    """The song through the live decision (model + StyleGlide), frame by frame: what the show picks."""
+    glide = StyleGlide(len(STYLES), FPS)
+    probabilities = dict(zip(song.due.tolist(), model.predict(song.vectors))) if len(song.due) else {}
+    truth = STYLES.index(song.style)
+    check = min(int(CHECK_AT_S * FPS), song.frames - 1)
+    decided_at = first_choice = None
+    dominant = []
+    for k in range(song.frames):
+        weights = glide.process(probabilities.get(k))
+        if decided_at is None and glide.choice is not None:
+            decided_at, first_choice = k / FPS, glide.choice
+        dominant.append(int(weights.argmax()) if weights.max() >= 0.5 else -1)  # -1: still a blend
+    dominant = np.asarray(dominant)
+    return {"id": song.id, "style": song.style, "at_15s": STYLES[dominant[check]] if dominant[check] >= 0 else "blend",
+            "right_at_15s": bool(dominant[check] == truth),
+            "decided_s": decided_at, "first_choice_right": first_choice == truth,
+            "right_after_15s": round(float(np.mean(dominant[check:] == truth)), 3)}
+
+
+def summarise(rows: list[dict]) -> dict:
+    decided = [r["decided_s"] for r in rows if r["decided_s"] is not None]
+    return {"songs": len(rows), "right_at_15s": sum(r["right_at_15s"] for r in rows),
+            "accuracy_at_15s": round(sum(r["right_at_15s"] for r in rows) / len(rows), 3),
+            "first_choice_right": sum(r["first_choice_right"] for r in rows),
+            "decided_s_median": round(float(np.median(decided)), 2) if decided else None,
+            "decided_s_max": round(float(np.max(decided)), 2) if decided else None,
+            "undecided": len(rows) - len(decided),
+            "time_right_after_15s": round(float(np.mean([r["right_after_15s"] for r in rows])), 3)}
+
+
+def cross_validate(songs: list[Song], l2: float) -> list[dict]:
+    """Leave one song out: each song is judged by a model fitted on all the others."""
+    return [replay(fit(songs[:i] + songs[i + 1:], l2), song) for i, song in enumerate(songs)]
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--data", default=None, help="Tang 2018 folder (default ../shared/data/tang2018 or $CHOREO_TANG2018)")
+    p.add_argument("--out", type=Path, default=DEFAULT_STYLE_MODEL, help="weights .npz (its .json beside it)")
+    p.add_argument("--l2", type=float, default=None, help="l2 penalty (default: the best of a grid by the cross-validation)")
+    p.add_argument("--features-cache", type=Path, default=None,
+                   help="keep the streamed features in this .npz (reused while the feature code is unchanged)")
+    args = p.parse_args(argv)
+    try:
+        root = resolve_data_dir(args.data)
+    except DataMissing as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    started = time.monotonic()
+    config = MelConfig(22050, FPS)
+    description = StyleFeatures(config).describe()
+    rows = [r for r in read_manifest(root) if r["split"] in ("train", "valid")]
+    songs = load_cache(args.features_cache, description) if args.features_cache else None
+    if songs is None:
+        songs = {}
+        for row in rows:
+            songs[row["id"]] = song_features(root / "audio" / f"{row['id']}.ogg", row["id"], row["style"], config)
+            print(f"  {row['id']}: {songs[row['id']].frames} frames", file=sys.stderr)
+        if args.features_cache:
+            save_cache(args.features_cache, description, songs)
+    train = [songs[r["id"]] for r in rows if r["split"] == "train"]
+    valid = [songs[r["id"]] for r in rows if r["split"] == "valid"]
+    grid = [args.l2] if args.l2 is not None else [1e-2, 3e-2, 1e-1]
+    cv = {}
+    for l2 in grid:
+        cv[l2] = cross_validate(train, l2)
+        print(f"l2 {l2:g}: cross-validation {summarise(cv[l2])}", file=sys.stderr)
+    best = max(grid, key=lambda l2: (summarise(cv[l2])["accuracy_at_15s"], summarise(cv[l2])["time_right_after_15s"]))
+    model = fit(train, best)
+    valid_rows = [replay(model, song) for song in valid]
+    meta = {"mel": config.describe(), "features": description, "classifier": "softmax regression",
+            "l2": best, "l2_grid": grid, "data_sha256": data_hash(root),
+            "train_ids": [s.id for s in train], "valid_ids": [s.id for s in valid],
+            "command": "python -m models.train_style " + shlex.join(argv if argv is not None else sys.argv[1:]),
+            "cross_validation": {"kind": "leave one train song out", **summarise(cv[best]), "per_song": cv[best]},
+            "valid": {**summarise(valid_rows), "per_song": valid_rows},
+            "train_seconds": round(time.monotonic() - started, 1)}
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    model.save(args.out, meta)
+    print(f"wrote {args.out} (+ .json): l2 {best:g}; cross-validation {summarise(cv[best])}; valid {summarise(valid_rows)}")
+    for row in valid_rows:
+        print(f"  valid {row}")
+    return 0
+
+
+def save_cache(path: Path, description: dict, songs: dict[str, Song]) -> None:
+    arrays = {"description": np.array(repr(description))}
+    for song in songs.values():
+        arrays[f"{song.id}|{song.style}|{song.frames}|due"] = song.due
+        arrays[f"{song.id}|{song.style}|{song.frames}|vectors"] = song.vectors
+    np.savez(path, **arrays)
+
+
+def load_cache(path: Path, description: dict) -> dict[str, Song] | None:
+    """The cached songs, or None if absent or made by other feature parameters."""
+    if not path.is_file():
+        return None
+    with np.load(path, allow_pickle=False) as arrays:
+        if str(arrays["description"]) != repr(description):
+            return None
+        songs = {}
+        for key in arrays.files:
+            if key.endswith("|due"):
+                song_id, style, frames, _ = key.split("|")
+                base = key[:-len("due")]
+                songs[song_id] = Song(song_id, style, int(frames), arrays[key], arrays[base + "vectors"])
+        return songs
+
+
+if __name__ == "__main__":
+    sys.exit(main())

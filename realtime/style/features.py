@@ -1,0 +1,148 @@
+"""StyleFeatures: a causal summary of the rhythm heard so far, one vector per decision.
+
+From the engine's own log-mel frames (`realtime.mel.StreamingMel`) and the beat tracker's tempo:
+
+* rhythm: a running autocorrelation of the mel onset flux (the mean rise of the log-mel bands
+  from one frame to the next), read at fixed lags of 0.2 ... 4 s (where beat and bar come back:
+  0.5 and 2 s for a cha-cha, 0.7 and 2.1 s for a waltz) and at 0.5 ... 8 beats of the tracker's
+  period, so the bar length (3 beats for a waltz, 4 for the rest) shows whatever the tempo;
+* tempo: log2(BPM / 120) folded onto one octave (cos, sin: a tracker that hears 87 or 174 BPM
+  says the same) and the tracker's confidence, each a running mean. The unfolded tempo was
+  left out: the tracker's octave errors in a song's first seconds (a tango heard at 64 BPM)
+  made it pull towards the wrong style.
+
+Timbre (the mean and spread of the spectral shape in 10 bands), a second autocorrelation of the
+bass bands, and the beat tracker's meter (how often `BeatState.meter` says 3/4) were tried and left
+out: none raised the leave-one-song-out cross-validation (docs/style.md). Running means weigh every frame equally for the first `memory_s` of music (so the
+first seconds already give a usable vector), then forget with that time constant (a new song in a
+live set takes over). Silent frames are skipped; `silence_reset_s` of silence starts the summary
+afresh. The same object makes the training features (`models/train_style.py`) and the live ones.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from realtime.beats.tracker import BeatState
+from realtime.mel import MelConfig
+
+BEAT_MULTIPLES = (0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0)
+FIXED_LAGS_S = tuple(np.geomspace(0.2, 4.0, 16).round(3).tolist())
+MAX_LAG_S = 8.0
+
+
+class StyleFeatures:
+    """Per-frame accumulators (a few small numpy operations); every `every_s` the feature vector."""
+
+    def __init__(self, mel_config: MelConfig, memory_s: float = 15.0, silence_level: float = -10.0,
+                 silence_reset_s: float = 3.0, every_s: float = 0.2, min_s: float = 3.0) -> None:
+        self.fps = mel_config.fps
+        self._every = max(1, round(every_s * self.fps))
+        self._min_frames = round(min_s * self.fps)
+        self._min_alpha = 1.0 / (memory_s * self.fps)
+        self._silence_level = silence_level
+        self._silence_frames = round(silence_reset_s * self.fps)
+        self._lags = int(MAX_LAG_S * self.fps) + 1
+        # Flux history, stored twice so that each frame's window of the last `lags` values is one
+        # slice, and `every` longer so the windows of the frames waiting for the batched
+        # autocorrelation update are still intact when it runs.
+        self._span = self._lags + self._every
+        self._ring = np.zeros(2 * self._span)
+        self._windows = np.lib.stride_tricks.sliding_window_view(self._ring, self._lags)
+        self._lag_axis = np.arange(self._lags, dtype=np.float64)
+        self._fixed_lags = np.asarray(FIXED_LAGS_S) * self.fps
+        self._beat_multiples = np.asarray(BEAT_MULTIPLES)
+        self.names = ([f"acf_{lag:g}_s" for lag in FIXED_LAGS_S]
+                      + [f"acf_{m:g}_beats" for m in BEAT_MULTIPLES]
+                      + ["tempo_octave_cos", "tempo_octave_sin", "tempo_confidence"])
+        self.reset()
+
+    @property
+    def size(self) -> int:
+        return len(self.names)
+
+    def reset(self) -> None:
+        """Forget the music: the next frame starts a new summary."""
+        self.frames = 0  # non-silent frames summarised
+        self._silent = 0
+        self._previous: np.ndarray | None = None
+        self._tempo = [0.0, 0.0, 0.0]  # running means: the tempo's octave cos and sin, confidence
+        self._flux_mean = 0.0
+        self._acf = np.zeros(self._lags)
+        self._ring[:] = 0.0
+        self._at = 0
+        self._pending: list[tuple[int, float, float]] = []  # (window row, alpha, centred flux)
+
+    def process(self, mel_frame: np.ndarray, beat_state: BeatState | None) -> np.ndarray | None:
+        """Take one frame: log-mel [n_mels] and the tracker's newest state (None before its first).
+        Every `every_s` once `min_s` of music is heard, return the features (for the classifier);
+        else None (assembling them every frame would double the cost for a decision that moves in
+        seconds)."""
+        if float(mel_frame.max()) < self._silence_level:
+            self._silent += 1
+            if self._silent >= self._silence_frames and self.frames:
+                self.reset()
+            self._previous = None
+            return None
+        self._silent = 0
+        previous = self._previous if self._previous is not None else mel_frame
+        self._previous = mel_frame
+        flux = float(np.maximum(mel_frame - previous, 0.0).mean())
+        self.frames += 1
+        alpha = max(1.0 / self.frames, self._min_alpha)
+        bpm = float(beat_state.bpm) if beat_state is not None else 0.0
+        if bpm > 0:
+            turn = 2.0 * math.pi * math.log2(bpm / 120.0)
+            sample = (math.cos(turn), math.sin(turn), float(beat_state.confidence))
+        else:
+            sample = (0.0, 0.0, 0.0)
+        self._tempo = [mean + alpha * (value - mean) for mean, value in zip(self._tempo, sample)]
+        # running autocorrelation of the centred flux: each value times the window of its past,
+        # taken in one product per `every` frames (per frame it was most of the cost)
+        self._flux_mean += alpha * (flux - self._flux_mean)
+        centred = flux - self._flux_mean
+        at, span = self._at, self._span
+        self._ring[at] = self._ring[at + span] = centred
+        self._pending.append((at + span - self._lags + 1, alpha, centred))
+        self._at = (at + 1) % span
+        if self.frames % self._every:
+            return None
+        self._take_pending()
+        return self.vector(bpm) if self.frames >= self._min_frames else None
+
+    def _take_pending(self) -> None:
+        """acf <- acf * prod(1 - a_j) + sum_j a_j c_j window_j prod_{i > j}(1 - a_i)."""
+        rows, weights, keep = [], [], 1.0
+        for row, alpha, centred in reversed(self._pending):
+            rows.append(row)
+            weights.append(alpha * centred * keep)
+            keep *= 1.0 - alpha
+        self._pending.clear()
+        products = np.asarray(weights) @ self._windows[rows]  # oldest ... newest lag
+        self._acf *= keep
+        self._acf += products[::-1]
+
+    def vector(self, bpm: float) -> np.ndarray:
+        """The features now, float64 [size] (zeros before any music); `bpm` places the beat lags."""
+        if self._pending:
+            self._take_pending()
+        out = np.zeros(self.size)
+        fixed, beats = len(FIXED_LAGS_S), len(BEAT_MULTIPLES)
+        if self.frames and self._acf[0] > 0:
+            lags = self._fixed_lags
+            if bpm > 0:
+                lags = np.concatenate((lags, self._beat_multiples * (60.0 * self.fps / bpm)))
+            reach = min(self.frames, self._lags) - 1  # lags not yet heard read 0
+            values = np.interp(lags, self._lag_axis, self._acf) / self._acf[0]
+            out[:lags.size] = np.where(lags <= reach, values, 0.0)
+        out[fixed + beats:] = self._tempo
+        return out
+
+    def describe(self) -> dict:
+        """The parameters a trained style model must match."""
+        return {"beat_multiples": list(BEAT_MULTIPLES), "fixed_lags_s": list(FIXED_LAGS_S),
+                "max_lag_s": MAX_LAG_S, "memory_s": 1.0 / (self._min_alpha * self.fps),
+                "silence_level": self._silence_level, "silence_reset_s": self._silence_frames / self.fps,
+                "every_frames": self._every, "min_frames": self._min_frames, "names": self.names}

@@ -1,0 +1,89 @@
+"""`--style` and the OSC style commands take the style from the recogniser, `/choreo/style/auto`
+gives it back: through liblo's oscsend and python-osc, into a running engine."""
+from __future__ import annotations
+
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from pythonosc.udp_client import SimpleUDPClient
+
+from osc_support import OSCSEND, needs_liblo
+from realtime.audio import FileSource
+from realtime.dance import DEFAULT_MODEL, DanceRuntime
+from realtime.engine import Engine
+from realtime.groove import demo_groove_wav
+from realtime.osc.control import ControlListener
+
+pytestmark = needs_liblo
+
+
+class Last:
+    """Engine sink: the latest frame."""
+
+    frame = None
+
+    def process(self, frame) -> None:
+        self.frame = frame
+
+
+def advance(engine: Engine, source: FileSource, seconds: float) -> None:
+    """Feed the engine `seconds` of audio, block by block as the live loop would."""
+    target = engine.stats.frames + round(seconds * engine.fps)
+    while engine.stats.frames < target:
+        block = source.read(at_least=engine.mel.samples_to_next_frame)
+        assert block is not None, "the groove ended before the test did"
+        engine.process_block(block)
+
+
+@pytest.fixture()
+def show(tmp_path: Path):
+    path = tmp_path / "groove.wav"
+    path.write_bytes(demo_groove_wav(44100, 30.0, 5).read())
+    listener = ControlListener(port=0)
+    last = Last()
+    with FileSource(path, block_size=1024) as source:
+        engine = Engine(source, DanceRuntime(DEFAULT_MODEL), control=listener, sinks=[last])
+        yield engine, source, listener.address[1], last
+    listener.close()
+
+
+def test_style_commands_override_and_auto_hands_back(show) -> None:
+    engine, source, port, last = show
+    styles = engine.runtime.styles
+    advance(engine, source, 8.0)
+    assert engine.state.auto
+    decided = np.asarray(last.frame.style_weights)
+    assert decided.max() > 0.5  # the recogniser has chosen by now (8 s of a steady groove)
+
+    subprocess.run([OSCSEND, "127.0.0.1", str(port), "/choreo/style", "s", "tango"], check=True)
+    time.sleep(0.05)
+    advance(engine, source, 0.2)
+    assert not engine.state.auto and last.frame.style == "tango"
+    assert last.frame.style_weights[styles.index("tango")] == 1.0
+
+    subprocess.run([OSCSEND, "127.0.0.1", str(port), "/choreo/style/auto"], check=True)  # no argument
+    time.sleep(0.05)
+    advance(engine, source, 0.2)
+    assert engine.state.auto
+    np.testing.assert_allclose(last.frame.style_weights, list(engine.style_blend.values()))
+    assert last.frame.style == styles[int(np.argmax(last.frame.style_weights))]
+
+    client = SimpleUDPClient("127.0.0.1", port)
+    client.send_message("/choreo/style/weights", [0.0, 0.0, 0.0, 1.0])  # cha-cha rumba tango waltz
+    time.sleep(0.05)
+    advance(engine, source, 0.2)
+    assert not engine.state.auto and last.frame.style == "waltz"
+    client.send_message("/choreo/style/auto", 1)  # a button: any argument
+    time.sleep(0.05)
+    advance(engine, source, 0.2)
+    assert engine.state.auto and engine.control.stats.invalid == 0
+    subprocess.run([OSCSEND, "127.0.0.1", str(port), "/choreo/style/rumba", "f", "1"], check=True)
+    subprocess.run([OSCSEND, "127.0.0.1", str(port), "/choreo/style/auto", "s", "on"], check=True)
+    time.sleep(0.05)
+    advance(engine, source, 0.2)
+    assert engine.state.auto  # in order: the last command wins
+    sources = [entry["source"] for entry in engine.stats.style_timeline]
+    assert sources[0] == "auto" and "given" in sources and sources[-1] == "auto"
