@@ -67,8 +67,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--list-devices", action="store_true", help="list capture devices and exit")
     p.add_argument("--sample-rate", type=int, default=None, help="capture rate (default: the device's)")
     p.add_argument("--model", type=Path, default=DEFAULT_MODEL, help="dance model .onnx (metadata beside it)")
-    p.add_argument("--style", default=None, metavar="NAME|BLEND",
-                   help="cha-cha, rumba, tango, waltz, or a blend like 'tango=0.7,waltz=0.3' (default: all)")
+    p.add_argument("--style", default="auto", metavar="auto|NAME|BLEND",
+                   help="auto (the default: the music picks the style, see docs/style.md), cha-cha, "
+                   "rumba, tango, waltz, or a blend like 'tango=0.7,waltz=0.3'")
     p.add_argument("--fps", type=int, default=25, help="model frames per second (default 25, the training rate)")
     p.add_argument("--osc", action="append", default=None, metavar="HOST:PORT",
                    help=f"send the pose feed here (repeatable; default {DEFAULT_OSC}; 'none' to disable)")
@@ -368,7 +369,8 @@ def report(show: Show, args: argparse.Namespace, wall_s: float) -> dict:
         "output_smoothing": show.engine.runtime.output_smoothing,
         "beat_accent": show.engine.runtime.beat_accent,
         "foot_pin": show.engine.runtime.foot_pin,
-        "style": show.engine.state.blend, "fps": args.fps, "frames": stats.frames,
+        "style": show.engine.style_blend, "style_source": "auto" if show.engine.state.auto else "given",
+        "style_timeline": list(stats.style_timeline), "fps": args.fps, "frames": stats.frames,
         "danced_seconds": round(seconds, 2), "beats": stats.beats,
         "tempo_bpm": round(stats.last_bpm, 1), "idle_frames": stats.idle_frames,
         "pace": "real time" if paced else "as fast as it goes", "resets": stats.resets,
@@ -546,6 +548,7 @@ def main(argv: list[str] | None = None) -> int:
 def _main(argv: list[str] | None, running: list[Outcome]) -> int:
     from realtime.audio import AudioInputError, list_devices
     from realtime.dance import DanceModelError
+    from realtime.style import StyleModelError
 
     try:
         args = parse_args(argv)
@@ -561,7 +564,7 @@ def _main(argv: list[str] | None, running: list[Outcome]) -> int:
             result = run_show(show, args)
             running.clear()  # from here a signal stops what is left to do at once
             return finish(show, args, result)
-    except (UsageError, AudioInputError, DanceModelError, OSError) as error:
+    except (UsageError, AudioInputError, DanceModelError, StyleModelError, OSError) as error:
         print(f"choreo: error: {error}", file=sys.stderr)
         return 2
     except ValueError as error:  # bad style blend, OSC target, ...

@@ -1,6 +1,6 @@
 """Dance to an audio file through exactly the live path.
 
-`python -m models.generate AUDIO --out poses.npy [--model models/lstm_mdn.onnx --style waltz|cha-cha=0.5,waltz=0.5
+`python -m models.generate AUDIO --out poses.npy [--model models/lstm_mdn.onnx --style auto|waltz|cha-cha=0.5,waltz=0.5
  --seed 0 --fps 25 --motion matched|generated --anchors bank|generated|off --temperature T]`
 
 FileSource (realtime=False) -> the show's Engine (StreamingMel + BeatTracker -> BeatClock ->
@@ -19,6 +19,7 @@ import numpy as np
 from realtime.audio import AudioInputError, FileSource
 from realtime.dance import DEFAULT_MODEL, DanceModelError, DanceRuntime
 from realtime.engine import Engine, ShowFrame
+from realtime.style import StyleModelError
 
 
 class _PoseCollector:
@@ -68,7 +69,9 @@ def main(argv=None) -> int:
     p.add_argument("audio")
     p.add_argument("--out", required=True, help="output .npy, float32 [frames, 21, 3]")
     p.add_argument("--model", default=str(DEFAULT_MODEL))
-    p.add_argument("--style", default="waltz", help="a style name or a blend like cha-cha=0.5,waltz=0.5")
+    p.add_argument("--style", default="auto",
+                   help="auto (the default: the music picks it, as in the show), a style name, or a blend "
+                        "like cha-cha=0.5,waltz=0.5")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--temperature", type=float, default=None,
                    help="sampling temperature of a sampling model (default: the model's own)")
@@ -85,7 +88,7 @@ def main(argv=None) -> int:
                                motion=args.motion,
                                temperature=args.temperature)
         poses, fired = dance_to_audio(args.audio, runtime, args.style, args.seed)
-    except (DanceModelError, AudioInputError, ValueError) as error:
+    except (DanceModelError, StyleModelError, AudioInputError, ValueError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
     np.save(args.out, poses)
