@@ -178,7 +178,7 @@ def test_given_style_overrides_and_none_means_auto(groove_file: Path) -> None:
 def test_valid_songs_decided_within_10_s() -> None:
     """The held-out valid songs, streamed as live: each decided (a style, not the blend) within
     10 s of music. Right 15 s in: 3 of the 5 (the goal is 5; docs/style.md: R_9 is heard as a
-    waltz, T_2 switches from waltz to tango at 16 s); 30 s in: 4 of the 5."""
+    waltz, T_2 goes from waltz to tango at 22 s); 30 s in: 4 of the 5."""
     root = shared_path("data", "tang2018")
     with open(root / "manifest.csv", newline="") as handle:
         rows = [row for row in csv.DictReader(handle) if row["split"] == "valid"]

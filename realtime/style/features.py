@@ -8,7 +8,7 @@ From the engine's own log-mel frames (`realtime.mel.StreamingMel`) and the beat 
   period, so the bar length (3 beats for a waltz, 4 for the rest) shows whatever the tempo;
 * tempo: log2(BPM / 120) folded onto one octave (cos, sin: a tracker that hears 87 or 174 BPM
   says the same) and the tracker's confidence, each a running mean. The unfolded tempo was
-  left out: the tracker's octave errors in a song's first seconds (a tango heard at 64 BPM)
+  left out: the tracker's octave errors in a song's first seconds (a tango heard at half tempo)
   made it pull towards the wrong style.
 
 Timbre (the mean and spread of the spectral shape in 10 bands), a second autocorrelation of the
