@@ -22,6 +22,12 @@ from realtime.dance.motion_db import (DEFAULT_DATABASE, FEATURE_DIMS, MATCH_FEAT
 from realtime.pose import heading
 
 
+# Captured feet already hold the floor: the pin only catches what warping and switching loosen,
+# lower and slower than for generated motion (the generative default held every slow foot and
+# snapped it free, doubling the peak acceleration of captured motion: 68 against 52 m/s^2).
+MATCHED_FOOT_PIN = {"contact_height": 0.08, "pin_speed": 0.005, "max_stretch": 0.08, "release_decay": 0.8}
+
+
 def bar_positions(beats: np.ndarray, downbeats_file: Path, meter: int) -> np.ndarray:
     """1..meter for each beat from the dataset's bar starts; 0 where the dance has none."""
     if not downbeats_file.is_file():
@@ -94,6 +100,7 @@ def build(root: Path, ids: list[str] | None = None) -> MotionDatabase:
             "link_lengths": [float(x) for x in skeleton.lengths],
             "match_features": {name: FEATURE_DIMS[name] for name in MATCH_FEATURES},
             "music_summary": {"groups": MusicSummary.GROUPS, "frames": MusicSummary.FRAMES},
+            "foot_pin": MATCHED_FOOT_PIN,
             "data_hash": data_hash(root), "git_revision": git_revision(),
             "build_command": "python -m models.build_motion_db " + " ".join(
                 shlex.quote(a) for a in sys.argv[1:])}

@@ -44,6 +44,7 @@ CATCH_UP = 2.5                # the cursor moves at most this x (and at least 1/
 REUSE_WINDOW_S = 60.0
 MAX_VERBATIM_S = 8.0
 DUPLICATE_Z = 0.1             # beat poses this close (mean |z|) are the same captured motion
+FIRST_CHOICES = 16            # a dance starts from one of this many best clips, picked by the seed
 
 
 @dataclass(frozen=True)
@@ -194,7 +195,11 @@ class MotionMatcher:
             barred = np.where(same | copies, np.inf, cost)
             if np.isfinite(barred).any():
                 cost = barred
-        pick = int(np.argmin(cost))
+        if self._out is None:  # the first clip: one of the best few, by the seed
+            best = np.argsort(cost)[:FIRST_CHOICES]
+            pick = int(self._rng.choice(best[np.isfinite(cost[best])]))
+        else:
+            pick = int(np.argmin(cost))
         return pick, float(levels[pick])
 
     def _enter(self, clip: int, level: float, u: float, advance: float, mid_clip: bool = False) -> None:

@@ -15,7 +15,7 @@ comparison). Output stages: the metadata's "output_smoothing" (realtime/dance/sm
 "beat_accent" (realtime/dance/accent.py) serve the generative path (a network's poses jitter, and it
 never learned beat-timed motion); captured motion is smooth and its beats are warped onto the live
 beats, so the matched path runs without them. The "foot_pin" (realtime/dance/foot_pin.py) holds a
-planted foot on the floor in both. `True` takes these defaults, `False` turns a stage off, a dict
+planted foot on the floor in both (the matched path takes the database's gentler settings). `True` takes these defaults, `False` turns a stage off, a dict
 overrides it.
 """
 
@@ -146,7 +146,8 @@ class DanceRuntime:
             self._accent = BeatAccent(fps, **(settings or {"depth": 0.0}))
             self.beat_accent = settings if self._accent.depth else None
             stage = "foot_pin"
-            settings = _stage_settings(foot_pin, self.meta.get(stage), stage)
+            settings = _stage_settings(foot_pin, self.meta.get(stage) if generative else
+                                       self.matcher.db.meta.get(stage), stage)
             self._foot_pin = FootPin(self.skeleton, **settings) if settings else None
             self.foot_pin = settings
         except (TypeError, ValueError) as error:
