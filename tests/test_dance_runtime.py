@@ -62,6 +62,8 @@ def test_styles_blend_and_switch_while_dancing():
     assert weights.sum() == pytest.approx(1.0) and weights[runtime.styles.index("waltz")] == 0.75
     with pytest.raises(ValueError, match="unknown style"):
         parse_style("polka", runtime.styles)
+    huge = parse_style("tango=1e308,waltz=1e308", runtime.styles)  # no overflow to 0 / 0
+    assert huge[runtime.styles.index("tango")] == huge[runtime.styles.index("waltz")] == 0.5
 
 
 def test_a_live_style_switch_glides_without_a_jump():

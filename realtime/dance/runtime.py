@@ -77,8 +77,9 @@ def parse_style(spec: str | dict | np.ndarray | None, styles: list[str]) -> np.n
         if unknown:
             raise ValueError(f"unknown style {unknown[0]!r}; known: {', '.join(styles)}")
         weights = np.array([float(spec.get(name, 0.0)) for name in styles])
-    if not np.all(np.isfinite(weights)) or np.any(weights < 0) or weights.sum() <= 0:
+    if not np.all(np.isfinite(weights)) or np.any(weights < 0) or not weights.max() > 0:
         raise ValueError("style weights must be finite, >= 0 and not all zero")
+    weights = weights / weights.max()  # first, so that weights near the float limit cannot overflow
     return (weights / weights.sum()).astype(np.float32)
 
 
