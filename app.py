@@ -99,6 +99,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, default=None, metavar="SECONDS",
                    help="stop after this much audio (default: the whole file; live runs until stopped)")
     p.add_argument("--seed", type=int, default=0, help="dance seed (same seed + same audio = same dance)")
+    p.add_argument("--motion", choices=["matched", "generated"], default=None,
+                   help="matched: captured dance chosen live by the model and the beat (default); "
+                        "generated: the network's own poses (the research path, for comparison)")
     p.add_argument("--temperature", type=float, default=None, metavar="T",
                    help="sampling temperature of a sampling model (the LSTM-MDN), 0..2: 0 = always "
                         "its most likely pose, 1 = as trained (default: the model's own)")
@@ -308,7 +311,8 @@ def build_show(args: argparse.Namespace, scratch: Path, opened: ExitStack) -> Sh
     runtime = DanceRuntime(args.model, fps=args.fps, mel_config=MelConfig(source.sample_rate, args.fps),
                            joint_names=list(JOINT_NAMES), seed=args.seed, temperature=args.temperature,
                            output_smoothing=smoothing, beat_accent=accent,
-                           foot_pin=True if args.foot_pin is None else args.foot_pin)
+                           foot_pin=True if args.foot_pin is None else args.foot_pin,
+                           motion=args.motion)
     if isinstance(args.style, str) and "=" in args.style:  # a blend: weights so large that their sum
         with np.errstate(over="ignore"):  # overflows are refused
             weights = parse_style(args.style, runtime.styles)
@@ -368,7 +372,8 @@ def report(show: Show, args: argparse.Namespace, wall_s: float) -> dict:
         "temperature": show.engine.runtime.temperature,
         "output_smoothing": show.engine.runtime.output_smoothing,
         "beat_accent": show.engine.runtime.beat_accent,
-        "foot_pin": show.engine.runtime.foot_pin,
+        "foot_pin": show.engine.runtime.foot_pin, "motion": show.engine.runtime.motion,
+        "clip_switches": getattr(show.engine.runtime.matcher, "switches", None),
         "style": show.engine.style_blend, "style_source": "auto" if show.engine.state.auto else "given",
         "style_timeline": list(stats.style_timeline), "fps": args.fps, "frames": stats.frames,
         "danced_seconds": round(seconds, 2), "beats": stats.beats,

@@ -150,6 +150,26 @@ def test_same_seed_same_dance(tmp_path: Path, groove_file: Path, model: Path) ->
     np.testing.assert_array_equal(outs[0], outs[1])
 
 
+def test_motion_flag_picks_captured_or_generated_dance(tmp_path: Path, groove_file: Path, model: Path) -> None:
+    """Matched (the default) plays captured clips, switching between them; --motion generated is
+    the network's own dance; report.json says which."""
+    poses = {}
+    for motion in (None, "generated"):
+        out = tmp_path / (motion or "default")
+        done = run_app("--input", str(groove_file), "--fast", "--headless", "--model", str(model),
+                       "--osc", "none", "--control-port", "0", "--out", str(out),
+                       *(["--motion", motion] if motion else []))
+        assert done.returncode == 0, done.stderr
+        report = json.loads((out / "report.json").read_text())
+        assert report["motion"] == (motion or "matched")
+        assert (report["clip_switches"] is None) == (motion == "generated")
+        poses[motion] = np.load(out / "poses.npy")
+    assert poses[None].shape == poses["generated"].shape
+    assert not np.allclose(poses[None], poses["generated"])
+    done = run_app("--input", str(groove_file), "--motion", "drawn")
+    assert done.returncode == 2 and "--motion" in done.stderr
+
+
 def test_interrupted_show_leaves_valid_files(tmp_path: Path, groove_file: Path, model: Path) -> None:
     out = tmp_path / "out"
     process = subprocess.Popen([sys.executable, str(APP), "--input", str(groove_file), "--headless",
