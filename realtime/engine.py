@@ -44,6 +44,8 @@ class ShowFrame:
     energy: float
     idle: bool  # danced without audio (device lost)
     level: float  # loudest mel band of this frame (log power): what the frame heard
+    bar_position: int = 0  # with a beat: its place in the bar, 1..meter (0 = not known)
+    meter: int = 0
 
 
 class FrameSink(Protocol):
@@ -278,7 +280,9 @@ class Engine:
         frame = ShowFrame(index=index, time=index / self.fps, pose=pose, beat_index=beat_index,
                           bpm=bpm, confidence=confidence, phase=float(beat.phase),
                           style=style, style_weights=style_weights,
-                          energy=self.state.energy, idle=idle, level=float(mel_frame.max()))
+                          energy=self.state.energy, idle=idle, level=float(mel_frame.max()),
+                          bar_position=0 if idle or not beat.fired else beat.bar_position,
+                          meter=0 if idle or not beat.fired else beat.meter)
         for sink in self.sinks:
             try:
                 sink.process(frame)

@@ -25,7 +25,8 @@ class OscSink:
         weights = tuple(0.0 if i is None else frame.style_weights[i] for i in self._order)
         beat = None
         if frame.beat_index is not None:
-            beat = BeatEvent(frame.beat_index, frame.bpm, frame.confidence)
+            beat = BeatEvent(frame.beat_index, frame.bpm, frame.confidence, frame.bar_position,
+                             frame.meter)
         self.feed.process(FeedFrame(index=frame.index, time=frame.time, pose=frame.pose, beat=beat,
                                     phase=frame.phase, tempo=frame.bpm, style=frame.style,
                                     style_weights=weights))

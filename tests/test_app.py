@@ -137,6 +137,10 @@ def test_file_replay_writes_outputs_and_streams_osc(tmp_path: Path, groove_file:
     pose_messages = [m for m in messages if m.address == "/choreo/pose"]
     np.testing.assert_allclose(np.array(pose_messages[-1].args).reshape(21, 3), poses[-1], atol=1e-6)
     assert {m.args[0] for m in messages if m.address == "/choreo/style"} == {"waltz"}
+    bars = [m.args for m in messages if m.address == "/choreo/bar"]  # the show sends the bar too
+    beat_count = sum(m.address == "/choreo/beat" for m in messages)
+    assert bars and len(bars) <= beat_count
+    assert all(1 <= position <= meter and meter in (3, 4) for position, meter in bars)
     assert "danced 300 frames" in done.stdout
 
 
