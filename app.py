@@ -275,9 +275,7 @@ def open_source(args: argparse.Namespace, scratch: Path):
 def build_show(args: argparse.Namespace, scratch: Path, opened: ExitStack) -> Show:
     """Checks and opens everything (what is opened goes on `opened`, closed if a later check
     fails); the output files come last, so a show that cannot start leaves them as they were."""
-    import numpy as np
-
-    from realtime.dance import DanceRuntime, parse_style
+    from realtime.dance import DanceRuntime
     from realtime.engine import Engine
     from realtime.mel import MelConfig
     from realtime.osc.control import ControlListener
@@ -313,11 +311,6 @@ def build_show(args: argparse.Namespace, scratch: Path, opened: ExitStack) -> Sh
                            output_smoothing=smoothing, beat_accent=accent,
                            foot_pin=True if args.foot_pin is None else args.foot_pin,
                            motion=args.motion)
-    if isinstance(args.style, str) and "=" in args.style:  # a blend: weights so large that their sum
-        with np.errstate(over="ignore"):  # overflows are refused
-            weights = parse_style(args.style, runtime.styles)
-        if abs(float(weights.sum()) - 1.0) > 1e-3:
-            raise UsageError(f"--style {args.style}: the weights are too large (use e.g. tango=0.7,waltz=0.3)")
     stage = StageSink(args.fps, RenderStyle().pulse_decay_s, keep_history=args.record is not None)
     sinks: list = [stage]
     targets = [t for t in (args.osc or [DEFAULT_OSC]) if t.lower() != "none"]

@@ -67,8 +67,9 @@ def test_styles_blend_and_switch_while_dancing():
 
 
 def test_a_live_style_switch_glides_without_a_jump():
-    """The switch's frames move no more than either style's own dancing (the style input fades)."""
-    runtime = DanceRuntime()
+    """The network's dance: the switch's frames move no more than either style's own dancing (the
+    style input fades). The matched dance's switch: tests/test_motion_matching.py."""
+    runtime = DanceRuntime(motion="generated")
     poses = dance(runtime, 200, lambda k: "waltz" if k < 100 else "cha-cha")
     body = poses - poses[:, :1]
     jump = np.linalg.norm(np.diff(body, axis=0), axis=-1).max(1)

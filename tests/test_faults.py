@@ -109,7 +109,6 @@ BAD_STARTS = [
     (["--control-port", "70000"], "--control-port 70000 must be 0 (off) or a port 1..65535"),
     (["--control-port", "-1"], "--control-port -1"),
     (["--style", "salsa"], "unknown style 'salsa'"),
-    (["--style", "tango=1e308,waltz=1e308"], "the weights are too large"),
     (["--style", "tango=-1"], "style weights must be finite"),
     (["--duration", "nan"], "--duration nan must be a number of seconds above 0"),
     (["--duration", "-1"], "--duration -1 must be"),

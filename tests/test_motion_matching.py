@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import soundfile as sf
 
-from conftest import REPO, shared_path
+from conftest import shared_path
 from models import metrics as M
 from realtime.dance import BeatPhase, DanceModelError, DanceRuntime
 from realtime.dance.motion_db import DEFAULT_DATABASE, MotionDatabase, MotionDatabaseError
