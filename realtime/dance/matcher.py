@@ -45,6 +45,7 @@ REUSE_WINDOW_S = 60.0
 MAX_VERBATIM_S = 8.0
 DUPLICATE_Z = 0.1             # beat poses this close (mean |z|) are the same captured motion
 FIRST_CHOICES = 16            # a dance starts from one of this many best clips, picked by the seed
+PLANNER_FINALISTS = 512       # the planner term is priced for the clips cheapest on all the others
 
 
 @dataclass(frozen=True)
@@ -79,10 +80,12 @@ class MotionMatcher:
         self.db, self.skeleton, self.fps, self.weights = db, skeleton, fps, weights
         scale = db.match_scale.astype(np.float64)
         group = np.concatenate([np.full(FEATURE_DIMS[n], FEATURE_WEIGHTS[n]) for n in MATCH_FEATURES])
-        self._match_w = group / scale ** 2
-        self._match = db.beat_match.astype(np.float64)
-        self._music = (db.beat_music - db.music_mean) / db.music_std
-        self._next_z = ((db.beat_next_pose - db.pose_mean) / db.pose_std)[:, :POSE_DIMS]
+        self._match_w = (group / scale ** 2).astype(np.float32)
+        self._match = db.beat_match.astype(np.float32)
+        self._match_sq = (self._match ** 2 * self._match_w).sum(1)
+        self._music = ((db.beat_music - db.music_mean) / db.music_std).astype(np.float32)
+        self._music_sq = (self._music ** 2).sum(1)
+        self._next_z = ((db.beat_next_pose - db.pose_mean) / db.pose_std)[:, :POSE_DIMS].astype(np.float32)
         self._log_period = np.log(np.maximum(db.beat_period, 1e-3)).astype(np.float64)
         self._frames = db.beat_frame
         self._end = np.append(db.beat_frame[1:], db.beat_frame[-1])  # next beat (valid where has_next)
@@ -134,39 +137,54 @@ class MotionMatcher:
               proposal: np.ndarray | None, period_s: float,
               natural: int | None = None, bar: int = 0) -> tuple[np.ndarray, np.ndarray]:
         """Cost of every clip (inf = not allowed) and the metrical level each would play at;
-        `natural`, the clip that plays on without a switch, is exempt from the reuse window."""
+        `natural`, the clip that plays on without a switch, is exempt from the reuse window.
+
+        The terms are priced only for the clips allowed (tempo in range, not played lately, of a
+        style with at least half the leading weight, whose style term could not be outbid
+        anyway), and the planner's, the dearest, for the PLANNER_FINALISTS cheapest on the rest."""
         w = self.weights
         wanted = -(self._log_period - math.log(period_s))          # log of clip beats per live beat
-        levels = np.log(LEVELS)
-        level = levels[np.abs(wanted[:, None] - levels[None]).argmin(1)]
+        octave = math.log(2.0)  # LEVELS are 1/2, 1, 2: the nearest is a rounded octave
+        level = octave * np.clip(np.rint(wanted / octave), -1.0, 1.0)
         warp = np.abs(wanted - level)                                # |log playback speed|
-        cost = w.tempo * warp
         style = np.asarray(style, np.float64)
-        cost += w.style * (1.0 - style[self.db.beat_style] / max(style.max(), 1e-9))
-        if w.continuity and self._out is not None:
-            now = match_vector(self._out, self._out_before, self.skeleton)
-            cost += w.continuity * (((self._match - now) ** 2) * self._match_w).sum(1) / len(now)
-        if w.planner and proposal is not None:
-            cost += w.planner * np.abs(self._next_z - proposal[:POSE_DIMS]).mean(1)
-        if w.music and music is not None:
-            heard = (music - self.db.music_mean) / self.db.music_std
-            cost += w.music * ((self._music - heard) ** 2).mean(1)
-        if w.bar and bar:
-            known = self.db.beat_bar > 0
-            cost += w.bar * (known & (self.db.beat_bar != bar) & (level == 0.0))
-        if w.energy and energy != 1.0:
-            cost -= w.energy * (energy - 1.0) * self.db.beat_energy
-        if w.jitter:
-            cost += w.jitter * self._rng.random(len(cost))
+        style_cost = w.style * (1.0 - style / max(style.max(), 1e-9))
         allowed = self.db.has_next & (warp <= math.log(TEMPO_RANGE))
         recent = self._last_used > self.frame - REUSE_WINDOW_S * self.fps
         if natural is not None:
             recent[natural] = False
-        if (allowed & ~recent).any():
-            allowed &= ~recent
+        for narrower in (~recent, style_cost[self.db.beat_style] <= 0.5 * w.style):
+            if (allowed & narrower).any():
+                allowed &= narrower
         if not allowed.any():
             allowed = self.db.has_next.copy()
-        return np.where(allowed, cost, np.inf), np.exp(level)
+        idx = np.flatnonzero(allowed)
+        cost = w.tempo * warp[idx] + style_cost[self.db.beat_style[idx]]
+        if w.continuity and self._out is not None:
+            now = match_vector(self._out, self._out_before, self.skeleton)
+            query = (self._match_w * now).astype(np.float32)  # sum_d w_d (m - now)^2, expanded:
+            near = self._match_sq - 2.0 * (self._match @ query)  # one product over all clips
+            cost += w.continuity * (near[idx] + float(query @ now)) / len(now)
+        if w.music and music is not None:
+            heard = ((music - self.db.music_mean) / self.db.music_std).astype(np.float32)
+            near = self._music_sq - 2.0 * (self._music @ heard)
+            cost += w.music * (near[idx] + float(heard @ heard)) / len(heard)
+        if w.bar and bar:
+            beat_bar = self.db.beat_bar[idx]
+            cost += w.bar * ((beat_bar > 0) & (beat_bar != bar) & (level[idx] == 0.0))
+        if w.energy and energy != 1.0:
+            cost -= w.energy * (energy - 1.0) * self.db.beat_energy[idx]
+        if w.jitter:
+            cost += w.jitter * self._rng.random(len(idx))
+        if w.planner and proposal is not None:  # the dearest term: priced for the finalists only
+            if len(idx) > PLANNER_FINALISTS:
+                keep = np.argpartition(cost, PLANNER_FINALISTS)[:PLANNER_FINALISTS]
+                idx, cost = idx[keep], cost[keep]
+            target = np.asarray(proposal[:POSE_DIMS], np.float32)
+            cost = cost + w.planner * np.abs(self._next_z[idx] - target).mean(1)
+        full = np.full(len(warp), np.inf)
+        full[idx] = cost
+        return full, np.exp(level)
 
     def _continuation(self, mid_clip: bool = False) -> int | None:
         """The clip that plays on without a switch: this one mid-clip, else the next in its dance."""
