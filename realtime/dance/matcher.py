@@ -45,7 +45,8 @@ REUSE_WINDOW_S = 60.0
 MAX_VERBATIM_S = 8.0
 DUPLICATE_Z = 0.1             # beat poses this close (mean |z|) are the same captured motion
 FIRST_CHOICES = 16            # a dance starts from one of this many best clips, picked by the seed
-PLANNER_FINALISTS = 512       # the planner term is priced for the clips cheapest on all the others
+PLANNER_FINALISTS = 512       # the planner's exact term is priced for the clips cheapest on its estimate
+GAUSS_L1_OVER_L2 = math.sqrt(2.0 / math.pi)
 
 
 @dataclass(frozen=True)
@@ -86,6 +87,7 @@ class MotionMatcher:
         self._music = ((db.beat_music - db.music_mean) / db.music_std).astype(np.float32)
         self._music_sq = (self._music ** 2).sum(1)
         self._next_z = ((db.beat_next_pose - db.pose_mean) / db.pose_std)[:, :POSE_DIMS].astype(np.float32)
+        self._next_sq = (self._next_z ** 2).sum(1)
         self._log_period = np.log(np.maximum(db.beat_period, 1e-3)).astype(np.float64)
         self._frames = db.beat_frame
         self._end = np.append(db.beat_frame[1:], db.beat_frame[-1])  # next beat (valid where has_next)
@@ -141,7 +143,8 @@ class MotionMatcher:
 
         The terms are priced only for the clips allowed (tempo in range, not played lately, of a
         style with at least half the leading weight, whose style term could not be outbid
-        anyway), and the planner's, the dearest, for the PLANNER_FINALISTS cheapest on the rest."""
+        anyway), and the planner's L1, the dearest, only for the PLANNER_FINALISTS cheapest when
+        it is estimated from its L2 (one matrix product)."""
         w = self.weights
         wanted = -(self._log_period - math.log(period_s))          # log of clip beats per live beat
         octave = math.log(2.0)  # LEVELS are 1/2, 1, 2: the nearest is a rounded octave
@@ -176,11 +179,13 @@ class MotionMatcher:
             cost -= w.energy * (energy - 1.0) * self.db.beat_energy[idx]
         if w.jitter:
             cost += w.jitter * self._rng.random(len(idx))
-        if w.planner and proposal is not None:  # the dearest term: priced for the finalists only
-            if len(idx) > PLANNER_FINALISTS:
-                keep = np.argpartition(cost, PLANNER_FINALISTS)[:PLANNER_FINALISTS]
-                idx, cost = idx[keep], cost[keep]
+        if w.planner and proposal is not None:  # the dearest term: exact for the finalists only
             target = np.asarray(proposal[:POSE_DIMS], np.float32)
+            if len(idx) > PLANNER_FINALISTS:  # chosen with its cheap estimate: for Gaussian
+                square = (self._next_sq - 2.0 * (self._next_z @ target))[idx] + float(target @ target)
+                guess = cost + w.planner * GAUSS_L1_OVER_L2 * np.sqrt(np.maximum(square, 0.0) / POSE_DIMS)
+                keep = np.argpartition(guess, PLANNER_FINALISTS)[:PLANNER_FINALISTS]  # errors,
+                idx, cost = idx[keep], cost[keep]                    # mean |x| = 0.8 rms(x)
             cost = cost + w.planner * np.abs(self._next_z[idx] - target).mean(1)
         full = np.full(len(warp), np.inf)
         full[idx] = cost
