@@ -206,3 +206,41 @@ def test_clips_start_on_the_beat_of_the_bar_the_tracker_hears(runtime):
     with_bar, count = matched_bars(MatchWeights())
     without, _ = matched_bars(MatchWeights().without("bar"))
     assert count > 100 and with_bar > 0.9 and without < 1 / 3, (with_bar, without)
+
+
+def test_the_planners_estimated_finalists_choose_as_exact_pricing_would(runtime, monkeypatch):
+    """The decision prices the planner's L1 only for the clips its L2 estimate ranks best: over a
+    dance, the clip chosen is the one pricing every clip exactly would choose."""
+    import realtime.dance.matcher as matcher_module
+
+    runtime.reset(5)
+    matcher, mel = runtime.matcher, np.random.default_rng(1).normal(-3, 2, (900, 80)).astype(np.float32)
+    agree = checked = 0
+    for k in range(900):
+        runtime.step(mel[k], BeatPhase(k % 12 == 0, (k % 12) / 12, 0.48), None)
+        if k % 29 == 0 and k > 30:
+            args = (runtime._style, 1.0, runtime._music.process(mel[k]), runtime.planner.proposal, 0.48)
+            state = matcher._rng.bit_generator.state
+            estimated, _ = matcher.costs(*args)
+            matcher._rng.bit_generator.state = state
+            monkeypatch.setattr(matcher_module, "PLANNER_FINALISTS", 10 ** 9)
+            exact, _ = matcher.costs(*args)
+            monkeypatch.setattr(matcher_module, "PLANNER_FINALISTS", 512)
+            matcher._rng.bit_generator.state = state
+            agree += int(np.argmin(estimated) == np.argmin(exact))
+            checked += 1
+    assert checked >= 25 and agree >= checked - 1
+
+
+def test_a_broken_beat_or_frame_does_not_stop_the_matched_dance(runtime):
+    """NaN/inf beat phase or period, NaN mel frames, a NaN planner proposal: the dance goes on."""
+    runtime.reset(0)
+    mel = np.zeros(80, np.float32)
+    poses = [runtime.step(mel, BeatPhase(k % 12 == 0, (k % 12) / 12, 0.48), "waltz") for k in range(30)]
+    poses.append(runtime.step(mel, BeatPhase(True, float("nan"), float("inf")), "waltz"))
+    poses.append(runtime.step(np.full(80, np.nan, np.float32), BeatPhase(False, 0.5, float("nan")), "waltz"))
+    runtime.planner.proposal[:] = np.nan
+    poses += [runtime.step(mel, BeatPhase(k % 12 == 0, (k % 12) / 12, 0.48), "waltz") for k in range(60)]
+    poses = np.stack(poses)
+    assert np.isfinite(poses).all()
+    assert np.linalg.norm(np.diff(poses[-30:], axis=0), axis=-1).mean() > 1e-3  # still dancing

@@ -39,6 +39,13 @@ def run(quick: bool = True, model_path: Path = DEFAULT_MODEL, temperature: float
         began = time.perf_counter()
         poses.append(runtime.step(mel[k], beat, style))
         step_times.append(time.perf_counter() - began)
+    decision_times = []
+    if runtime.matcher is not None:  # one clip choice (the search over the database), as it stands
+        music = runtime._music.process(mel[-1])
+        for _ in range(50 if quick else 200):
+            began = time.perf_counter()
+            runtime.matcher.costs(runtime._style, 1.0, music, runtime.planner.proposal, 0.48)
+            decision_times.append(time.perf_counter() - began)
     pin = FootPin(runtime.skeleton)  # its share of the step, on the poses just danced
     pin_times = []
     for pose in poses:
@@ -48,6 +55,7 @@ def run(quick: bool = True, model_path: Path = DEFAULT_MODEL, temperature: float
     result = {"model": model_path.name, "motion": runtime.motion, "frames": frames,
               "step": _percentiles(step_times[10:]),
               "clip_switches": runtime.matcher.switches if runtime.matcher is not None else None,
+              "decision": _percentiles(decision_times) if decision_times else None,
               "max_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
               "foot_pin_us": round(float(np.median(pin_times)) * 1e6, 1),
               "receptive_field_frames": runtime.meta["receptive_field_frames"],

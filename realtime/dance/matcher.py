@@ -179,8 +179,8 @@ class MotionMatcher:
             cost -= w.energy * (energy - 1.0) * self.db.beat_energy[idx]
         if w.jitter:
             cost += w.jitter * self._rng.random(len(idx))
-        if w.planner and proposal is not None:  # the dearest term: exact for the finalists only
-            target = np.asarray(proposal[:POSE_DIMS], np.float32)
+        if w.planner and proposal is not None and np.isfinite(proposal).all():  # the dearest
+            target = np.asarray(proposal[:POSE_DIMS], np.float32)  # term: exact for finalists only
             if len(idx) > PLANNER_FINALISTS:  # chosen with its cheap estimate: for Gaussian
                 square = (self._next_sq - 2.0 * (self._next_z @ target))[idx] + float(target @ target)
                 guess = cost + w.planner * GAUSS_L1_OVER_L2 * np.sqrt(np.maximum(square, 0.0) / POSE_DIMS)

@@ -60,7 +60,8 @@ def grounded(features: np.ndarray, positions: np.ndarray, skeleton: Skeleton,
     replayed on it from the captured pelvis height, floats (cha-cha and rumba by ~9 cm: both feet
     15 cm up in a fifth of the frames). The height shift that fixes it is smoothed (a Gaussian of
     `smoothing_frames`): shifted frame by frame, the body jitters whenever the lowest joint passes
-    from one foot to the other (FID_k of the train dances against valid 38 instead of 22)."""
+    from one foot to the other (in a throwaway check, the train dances so replayed scored FID_k 38
+    against valid instead of 22)."""
     out = np.array(features, np.float32)
     fk_low = body_joints(out, skeleton)[:, FOOT_JOINTS, 1].min(1)
     shift = positions[:, FOOT_JOINTS, 1].min(1) - fk_low
@@ -150,6 +151,8 @@ class MusicSummary:
     def process(self, mel_frame: np.ndarray) -> np.ndarray:
         bands = np.add.reduceat(np.asarray(mel_frame, np.float64), self._edges[:-1]) / \
             np.diff(self._edges)
+        if not np.isfinite(bands).all():  # a bad frame is not heard: the summary would stay NaN
+            bands = self._previous if self._previous is not None else np.zeros(self.GROUPS)
         alpha = 1.0 / self.FRAMES
         if self._level is None:
             self._level = bands.copy()

@@ -21,6 +21,7 @@ overrides it.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -178,6 +179,7 @@ class DanceRuntime:
         self._reset_outputs()
         self.frame = 0
         self.features = np.zeros(self.planner.proposal.shape, np.float32)
+        self._phase, self._period = 0.0, 0.5
 
     def _reset_outputs(self) -> None:
         self._smoother.reset()
@@ -209,8 +211,12 @@ class DanceRuntime:
         the output moves from its running centre (both paths)."""
         style = self._glide(style_weights)
         energy = min(max(float(energy), 0.0), 2.0)
-        phase = min(max(float(beat.phase), 0.0), 1.0)
-        period = min(max(float(beat.period_s), 0.2), 2.0)
+        # a non-finite beat (a tracker fault) holds the phase and keeps the last period: the
+        # matcher's cursor must never see NaN (it indexes frames with it)
+        phase = float(beat.phase) if math.isfinite(beat.phase) else self._phase
+        period = float(beat.period_s) if math.isfinite(beat.period_s) else self._period
+        phase, period = min(max(phase, 0.0), 1.0), min(max(period, 0.2), 2.0)
+        self._phase, self._period = phase, period
         fired = bool(beat.fired)
         if self.matcher is not None:
             shown = self.features if self.frame else None
