@@ -2,8 +2,13 @@
 
 from __future__ import annotations
 
+import importlib.util
+import json
+import os
+import shutil
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -142,3 +147,34 @@ def test_the_hierarchy_is_skeleton_json_with_fixed_lengths():
         assert holder.name in (JOINT_NAMES[PARENTS[joint]], f"{JOINT_NAMES[PARENTS[joint]]}_to_{JOINT_NAMES[joint]}")
     with pytest.raises(ValueError, match="positive link lengths"):
         BvhRig(LENGTHS[:-1])
+
+
+def blender_command(script: str) -> list[str] | None:
+    """How to run a script in Blender here: $CHOREO_BLENDER (a blender binary, or a Python with
+    the bpy module), `blender` on PATH, or this Python if it has bpy; None where there is none."""
+    exe = os.environ.get("CHOREO_BLENDER") or shutil.which("blender")
+    if exe is None:
+        return [sys.executable, script] if importlib.util.find_spec("bpy") else None
+    if Path(exe).name.startswith("python"):
+        return [exe, script]
+    return [exe, "--background", "--factory-startup", "--python", script, "--"]
+
+
+def test_blender_imports_the_file_with_the_documented_recipe(tmp_path):
+    """docs/stage-sync.md's recipe (tools/blender_import_bvh.py): Blender's own BVH importer and
+    its evaluation of the armature put every joint within 1 cm of the poses, at 25 fps."""
+    command = blender_command(str(REPO / "tools" / "blender_import_bvh.py"))
+    if command is None:
+        pytest.skip("no Blender here (set CHOREO_BLENDER to a blender binary or to a Python with "
+                    "bpy, e.g. a separate venv with `pip install bpy`)")
+    poses = random_poses(np.random.default_rng(11), 50)
+    np.save(tmp_path / "poses.npy", poses.astype(np.float32))
+    subprocess.run([sys.executable, "-m", "realtime.bvh", str(tmp_path / "poses.npy"), "--out",
+                    str(tmp_path / "dance.bvh")], cwd=REPO, check=True, capture_output=True)
+    done = subprocess.run([*command, str(tmp_path / "dance.bvh"), "--check", str(tmp_path / "poses.npy")],
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    result = json.loads(done.stdout.strip().splitlines()[-1])
+    assert result["fps"] == 25 and result["poses"] == 50 and result["scene_frames"] >= 50
+    assert result["max_error_cm"] < 1.0
+    assert result["max_travel_cm"] > 100  # the random poses fling the root metres about
