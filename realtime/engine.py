@@ -288,6 +288,8 @@ class Engine:
                 sink.process(frame)
             except Exception:  # noqa: BLE001 - one broken output must not stop the show
                 self.stats.sink_errors += 1
+        if self.link is not None:
+            self.link.sent()  # the frame has left: Link reads the next beats as of their leaving
         cost = time.perf_counter() - began + self._cost_since_frame
         self._cost_since_frame = 0.0
         self.stats.frames += 1

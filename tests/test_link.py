@@ -23,10 +23,7 @@ from realtime.osc.control import ControlListener, ControlState
 from conftest import REPO
 
 link = pytest.importorskip("link", reason="LinkPython-extern is a dependency: pip install -e .")
-FRAME_MS = 40.0  # one video frame at 25 fps
-# The paced demo replay hands the engine 1024-sample blocks, so frames leave up to one block
-# (23 ms at 44.1 kHz) off their 40 ms grid: a beat's frame can be that much further from the beat.
-BLOCK_MS = 1024 / 44.1
+FRAME_MS = 40.0  # one video frame at 25 fps: the goal for every beat, as the other peer hears it
 
 
 def run_bench(scenario: str) -> dict:
@@ -46,7 +43,7 @@ def test_following_a_session_beats_land_on_its_grid_and_the_tracker_takes_over()
         grid = result[window]
         assert grid["choreo_bpm_median"] == pytest.approx(bpm, rel=0.01), window
         assert grid["beats"] >= 5 and abs(grid["beat_offset_ms_median"]) < FRAME_MS / 2, window
-        assert grid["beat_offset_ms_max_abs"] < FRAME_MS + BLOCK_MS, window
+        assert grid["beat_offset_ms_max_abs"] < FRAME_MS, window  # every beat, not the median
         assert grid["phase_offset_ms_p95_abs"] < FRAME_MS, window
     # A tempo change reaches Choreo's feed within a few frames (then the period glides).
     assert result["tempo_change_first_seen_ms"] < 5 * FRAME_MS
@@ -55,13 +52,14 @@ def test_following_a_session_beats_land_on_its_grid_and_the_tracker_takes_over()
     assert abs(off["choreo_bpm_median"] - 132.0) > 4 and off["session_bpm_median"] == pytest.approx(
         off["choreo_bpm_median"], rel=0.01)
     # ... and 1 follows the session again, on its grid; neither switch jumps the beat.
-    assert result["switched_on"]["beat_offset_ms_max_abs"] < FRAME_MS + BLOCK_MS
+    assert result["switched_on"]["beat_offset_ms_max_abs"] < FRAME_MS
     assert result["switch_phase_jump_beats_max"] < 0.1
     # The peer leaves: the tracker drives, at the demo groove's second tempo (128 BPM).
     assert result["peer_gone_choreo_bpm"] == pytest.approx(128.0, rel=0.01)
     clock = result["report_beat_clock"]
     assert clock["drove"] in ("link+tracker", "tracker+link") and clock["peers_max"] == 1
     assert clock["link_frames"] > 250 and clock["tracker_frames"] > 150 and clock["switches"] >= 3
+    assert 0 < clock["output_latency_ms"] < FRAME_MS / 2  # what the beats were read ahead by
 
 
 def test_leading_a_session_its_tempo_is_the_trackers_within_one_percent():
@@ -100,6 +98,29 @@ def test_leading_sets_the_session_tempo_and_moves_its_grid_onto_the_heard_beat()
     assert state.tempo() == pytest.approx(126.0)
     assert state.beatAtTime(now, 4.0) % 1.0 == pytest.approx(0.3, abs=0.02)
     assert stage.stats.tempo_sets == 1 and stage.stats.grid_moves == 1
+
+
+def test_a_frame_is_read_as_of_when_it_leaves():
+    """The start-to-send time of beat frames is measured and the next frames are read that much
+    later: leading, the session's grid is moved onto the heard beat at the moment the frame leaves."""
+    session = _alone()
+    stage = LinkBeat(session, follow=False)
+    period = 60 / 126.0
+    stage.process(BeatPhase(True, 0.0, period), 126.0)
+    time.sleep(0.03)  # a dear beat frame: its outputs leave 30 ms after it was started
+    stage.sent()
+    assert 30_000 <= stage.latency_us < 60_000
+    stage.process(BeatPhase(False, 0.1, period), 126.0)  # a frame without a beat keeps the latency
+    stage.sent()
+    assert 30_000 <= stage.latency_us < 60_000 and stage.report()["output_latency_ms"] >= 30
+    heard = BeatPhase(False, 0.5, period)
+    started = session.clock().micros()
+    stage.process(heard, 126.0)
+    state = session.captureAppSessionState()
+    # At the frame's start the session is a latency's worth of beats short of the heard phase.
+    at_start = state.beatAtTime(started, 4.0) % 1.0
+    assert at_start == pytest.approx(0.5 - stage.latency_us * 1e-6 / period, abs=0.02)
+    assert state.beatAtTime(started + stage.latency_us, 4.0) % 1.0 == pytest.approx(0.5, abs=0.02)
 
 
 @pytest.mark.parametrize("sender", ["oscsend", "python-osc"])

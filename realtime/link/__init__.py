@@ -14,15 +14,23 @@ Switching clocks glides: the beat position Choreo dances to stays continuous and
 between the old clock's and the new clock's grid decays to a whole number of beats with a time
 constant of `GLIDE_S` (never backwards). A tempo change glides too: the period the dance is given
 moves to the new one with the same time constant, while the beat grid itself is the session's at
-once (beats stay on the DJ's grid). A frame's Link time is the moment the engine makes it, which
-is when its OSC frame leaves. The session's grid is known ahead, so while it drives, a beat fires
-on the frame nearest to it (up to half a frame early) rather than on the first frame after it;
-the measured offsets against another peer are in docs/stage-sync.md.
+once (beats stay on the DJ's grid). The session's grid is known ahead, so while it drives, a beat
+fires on the frame nearest to it (up to half a frame early) rather than on the first frame after it.
+
+A frame's Link time is the moment its outputs leave, not the moment the engine starts it: the
+beat is decided before the dance step, and the step and the sinks of a beat frame (the motion
+matcher chooses its clip on a beat) take a few milliseconds, up to ten or more on a busy machine,
+which a beat at the edge of its half frame adds to its offset. The engine says when a frame has
+left (`sent`), and the beat is read at the start time plus the median of the recent beat frames'
+start-to-send times (Link's own advice: a peer's beat is for when its output is seen). The
+measured offsets against another peer are in docs/stage-sync.md.
 """
 
 from __future__ import annotations
 
 import math
+import statistics
+from collections import deque
 from dataclasses import dataclass
 
 from realtime.dance import BeatPhase
@@ -32,6 +40,7 @@ TEMPO_TOLERANCE_BPM = 0.05  # lead: the session tempo is re-set when the tracker
 PHASE_TOLERANCE = 0.02   # lead: the session grid is moved when it is off the heard beats by more (beats)
 QUANTUM = 4.0            # beats per bar, Link's quantum
 _SETTLED = 1e-3          # a grid offset this close to a whole beat counts as none
+LATENCY_BEATS = 16       # beat frames whose start-to-send time the output latency is the median of
 
 
 class LinkError(RuntimeError):
@@ -91,13 +100,19 @@ class LinkBeat:
         self._position: float | None = None  # output beat position of the last frame
         self._period_s: float | None = None
         self._last_us: int | None = None
+        self._started_us: int | None = None  # Link clock when the frame being made was started
+        self._fired = False
+        self._latencies_us: deque[int] = deque(maxlen=LATENCY_BEATS)  # beat frames, start to send
+        self.latency_us = 0  # the output latency added to a frame's start: when it will leave
 
     def clock_us(self) -> int:
         return int(self.session.clock().micros())
 
     def process(self, tracker: BeatPhase, tracker_bpm: float) -> BeatPhase:
-        """The beat for the frame being made now; `tracker_bpm` 0 = the tracker has no tempo yet."""
-        now = self.clock_us()
+        """The beat for the frame being made now, as of when it will leave (see `sent`);
+        `tracker_bpm` 0 = the tracker has no tempo yet."""
+        self._started_us = self.clock_us()
+        now = self._started_us + self.latency_us
         dt = 0.0 if self._last_us is None else max(0.0, (now - self._last_us) * 1e-6)
         self._last_us = now
         state = self.session.captureAppSessionState()
@@ -131,6 +146,7 @@ class LinkBeat:
         if driver == "tracker" and self._offset == whole:
             # Settled on the tracker: its beat exactly, as without Link.
             self._position, self._period_s = tracker_position + whole, tracker.period_s
+            self._fired = tracker.fired
             return tracker
         self._period_s = period if self._period_s is None else \
             period + (self._period_s - period) * math.exp(-dt / GLIDE_S)
@@ -141,7 +157,18 @@ class LinkBeat:
             ahead = 0.5 / (self.fps * self._period_s)  # half a frame, in beats
             fired = math.floor(position + ahead) > math.floor(self._position + ahead)
         self._position = position
+        self._fired = fired
         return BeatPhase(fired, position - math.floor(position), self._period_s)
+
+    def sent(self) -> None:
+        """The frame `process` last gave a beat for has left (its outputs are done): a beat
+        frame's start-to-send time updates the output latency the next frames are read at."""
+        if self._started_us is None:
+            return
+        if self._fired:
+            self._latencies_us.append(self.clock_us() - self._started_us)
+            self.latency_us = int(statistics.median(self._latencies_us))
+        self._started_us = None
 
     def _publish(self, state, bpm: float, phase: float, now: int) -> None:
         """Lead: move the session's tempo and beat grid onto what the tracker hears."""
@@ -164,7 +191,8 @@ class LinkBeat:
         return {"follow": self.follow, "drove": stats.driver, "link_frames": stats.link_frames,
                 "tracker_frames": stats.tracker_frames, "switches": stats.switches,
                 "peers_max": stats.peers_max, "session_bpm": round(stats.session_bpm, 2),
-                "tempo_sets": stats.tempo_sets, "grid_moves": stats.grid_moves}
+                "tempo_sets": stats.tempo_sets, "grid_moves": stats.grid_moves,
+                "output_latency_ms": round(self.latency_us / 1000, 1)}
 
     def close(self) -> None:
         """Leave the session (peers see Choreo go at once, not after Link's timeout)."""
