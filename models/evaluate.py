@@ -261,6 +261,14 @@ def generate_rows(candidate: Candidate, items, seeds: list[int], style_choice: s
     return rows
 
 
+def styled_rows(candidate: Candidate, items, seeds: list[int], style_choices: list[str | None]) -> dict[str, list[dict]]:
+    """generate_rows once per style choice; with several, each row's name says its `--style`."""
+    if len(style_choices) == 1:
+        return generate_rows(candidate, items, seeds, style_choices[0])
+    return {f"{name} (--style {choice or 'default'})": dances for choice in style_choices
+            for name, dances in generate_rows(candidate, items, seeds, choice).items()}
+
+
 def long_run(runtime, audio_paths: list[Path], minutes: float, style: str, seed: int) -> dict:
     """Dance `minutes` of concatenated songs in one stream; check for explosion, collapse, drift."""
     signals, rate = [], None
@@ -374,9 +382,10 @@ def main(argv=None) -> int:
     p.add_argument("--data", default=None)
     p.add_argument("--audio-dir", action="append", default=[],
                    help="extra folder of audio (beats from *.beats); repeat for several")
-    p.add_argument("--style", default=None,
+    p.add_argument("--style", action="append", default=None,
                    help="the style every row dances: the show's default (no --style), 'given' (each "
-                        "valid dance's own style; styles cycled over an audio folder) or a style/blend")
+                        "valid dance's own style; styles cycled over an audio folder) or a style/blend; "
+                        "repeat to dance every model row once per style, side by side")
     p.add_argument("--long-minutes", type=float, default=10.0)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--seeds", type=int, default=1,
@@ -387,6 +396,8 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     if args.seeds < 1:
         p.error("--seeds must be at least 1")
+    style_choices = args.style or [None]
+    args.style = style_choices[0]  # the long run and the folder labels follow the first
     specs = args.model or [str(DEFAULT_MODEL)]
     try:
         root = resolve_data_dir(args.data)
@@ -404,7 +415,7 @@ def main(argv=None) -> int:
     rng = np.random.default_rng(args.seed)
     seeds = list(range(args.seed, args.seed + args.seeds))
     began = time.time()
-    results: dict = {"models": specs, "style": args.style or "the show's default", "command": "python -m models.evaluate " + " ".join(
+    results: dict = {"models": specs, "style": ", ".join(c or "the show's default" for c in style_choices), "command": "python -m models.evaluate " + " ".join(
         sys.argv[1:] if argv is None else argv), "fps": FPS, "clip_seconds": 20.0, "sets": {}}
 
     # -- valid split -----------------------------------------------------------------------------
@@ -424,7 +435,7 @@ def main(argv=None) -> int:
             "nearest-neighbour retrieval by music": [
                 {"positions": retrieval_dance(d.mel, d.style, train), "beats": d.beats} for d in valid]}
     for candidate in candidates:
-        rows.update(generate_rows(candidate, items, seeds, args.style))
+        rows.update(styled_rows(candidate, items, seeds, style_choices))
     table = {name: summarise(dances, ref_k, ref_g, skeleton) for name, dances in rows.items()}
     results["sets"]["valid"] = {"reference": "valid ground-truth clips", "rows": table}
     markdown = [markdown_table(table, f"Valid split ({len(valid)} dances, {len(ref_clips)} clips of "
@@ -452,7 +463,7 @@ def main(argv=None) -> int:
                            {"positions": mean_pose_dance(train, skeleton, it["frames"], rng),
                             "beats": it["beats"]} for it in items]}
         for candidate in candidates:
-            folder_rows.update(generate_rows(candidate, items, seeds, args.style))
+            folder_rows.update(styled_rows(candidate, items, seeds, style_choices))
         folder_table = {n: summarise(d, tr_k, tr_g, skeleton) for n, d in folder_rows.items()}
         results["sets"][str(folder)] = {"reference": "train ground-truth clips",
                                         "styles": "cycled over files", "rows": folder_table}
