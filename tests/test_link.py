@@ -102,25 +102,32 @@ def test_leading_sets_the_session_tempo_and_moves_its_grid_onto_the_heard_beat()
 
 def test_a_frame_is_read_as_of_when_it_leaves():
     """The start-to-send time of beat frames is measured and the next frames are read that much
-    later: leading, the session's grid is moved onto the heard beat at the moment the frame leaves."""
+    later (at most half a frame): leading, the session's grid is moved onto the heard beat at the
+    moment the frame leaves."""
     session = _alone()
     stage = LinkBeat(session, follow=False)
     period = 60 / 126.0
     stage.process(BeatPhase(True, 0.0, period), 126.0)
-    time.sleep(0.03)  # a dear beat frame: its outputs leave 30 ms after it was started
+    time.sleep(0.012)  # a dear beat frame: its outputs leave 12 ms after it was started
     stage.sent()
-    assert 30_000 <= stage.latency_us < 60_000
+    assert 12_000 <= stage.latency_us <= 20_000
+    latency = stage.latency_us
     stage.process(BeatPhase(False, 0.1, period), 126.0)  # a frame without a beat keeps the latency
     stage.sent()
-    assert 30_000 <= stage.latency_us < 60_000 and stage.report()["output_latency_ms"] >= 30
+    assert stage.latency_us == latency and stage.report()["output_latency_ms"] >= 12
     heard = BeatPhase(False, 0.5, period)
     started = session.clock().micros()
     stage.process(heard, 126.0)
     state = session.captureAppSessionState()
     # At the frame's start the session is a latency's worth of beats short of the heard phase.
     at_start = state.beatAtTime(started, 4.0) % 1.0
-    assert at_start == pytest.approx(0.5 - stage.latency_us * 1e-6 / period, abs=0.02)
-    assert state.beatAtTime(started + stage.latency_us, 4.0) % 1.0 == pytest.approx(0.5, abs=0.02)
+    assert at_start == pytest.approx(0.5 - latency * 1e-6 / period, abs=0.01)
+    assert state.beatAtTime(started + latency, 4.0) % 1.0 == pytest.approx(0.5, abs=0.01)
+    for _ in range(3):  # a stalling machine: the latency read ahead stops at half a frame
+        stage.process(BeatPhase(True, 0.0, period), 126.0)
+        time.sleep(0.05)
+        stage.sent()
+    assert stage.latency_us == 20_000
 
 
 @pytest.mark.parametrize("sender", ["oscsend", "python-osc"])

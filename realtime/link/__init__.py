@@ -22,8 +22,8 @@ beat is decided before the dance step, and the step and the sinks of a beat fram
 matcher chooses its clip on a beat) take a few milliseconds, up to ten or more on a busy machine,
 which a beat at the edge of its half frame adds to its offset. The engine says when a frame has
 left (`sent`), and the beat is read at the start time plus the median of the recent beat frames'
-start-to-send times (Link's own advice: a peer's beat is for when its output is seen). The
-measured offsets against another peer are in docs/stage-sync.md.
+start-to-send times, at most half a frame (Link's own advice: a peer's beat is for when its
+output is seen). The measured offsets against another peer are in docs/stage-sync.md.
 """
 
 from __future__ import annotations
@@ -167,7 +167,8 @@ class LinkBeat:
             return
         if self._fired:
             self._latencies_us.append(self.clock_us() - self._started_us)
-            self.latency_us = int(statistics.median(self._latencies_us))
+            # At most half a frame: reading further ahead would move beats onto the frame before.
+            self.latency_us = min(int(statistics.median(self._latencies_us)), int(0.5e6 / self.fps))
         self._started_us = None
 
     def _publish(self, state, bpm: float, phase: float, now: int) -> None:

@@ -9,13 +9,14 @@ multicast range routed to lo), so nothing reaches a real network and no other Li
 
 - follow: `--link-follow`; the peer sets 120 BPM, then 132; OSC `P/link/follow 0` and `1` switch
   clocks; then the peer leaves. Measured: Choreo's phase and beats against the peer's grid (ms,
-  at receipt of each OSC frame), the time from the peer's tempo change to Choreo's feed showing
+  when each OSC frame arrives), the time from the peer's tempo change to Choreo's feed showing
   it, and which clock the report says drove the show.
 - lead: `--link`; the peer joins at 90 BPM; measured: the session tempo the peer reads against
   the tempo in Choreo's feed, and Choreo's phase against the session grid.
 
-Offsets are Choreo minus the session grid: positive = Choreo later. An offset seen by the peer
-includes the OSC hop and the peer's own scheduling (one loopback datagram, a Python event loop).
+Offsets are Choreo minus the session grid: positive = Choreo later. A frame arrives when the
+kernel stamps its datagram on the peer's socket (so the peer's own scheduling is not counted);
+an offset includes Choreo's scheduling and the loopback hop.
 """
 
 from __future__ import annotations
@@ -24,9 +25,12 @@ import argparse
 import asyncio
 import json
 import os
+import socket
+import struct
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -60,40 +64,58 @@ def in_private_network(argv: list[str]) -> list[str]:
 class Heard:
     """One OSC message from Choreo as the peer got it, with the peer's session at that moment."""
 
-    t: float          # peer's monotonic seconds at receipt
+    t: float          # peer's monotonic seconds when the datagram arrived
     address: str
     args: tuple
-    beat: float       # the peer's session beat at receipt
-    tempo: float      # the peer's session tempo at receipt
+    beat: float       # the peer's session beat when the datagram arrived
+    tempo: float      # the peer's session tempo then
+    waited: float     # seconds from the arrival to this process reading it (not in the offsets)
+
+
+# Linux: the kernel stamps each datagram as it arrives (CLOCK_REALTIME, a struct timespec); the
+# socket module does not name these.
+SO_TIMESTAMPNS = 35
+_TIMESPEC = struct.Struct("@qq")
 
 
 @dataclass
 class Peer:
-    """The independent Link peer (aalink) with an OSC port that hears Choreo's feed."""
+    """The independent Link peer (aalink) with an OSC port that hears Choreo's feed.
+
+    A datagram's moment is the kernel's arrival stamp, not when this process got round to it:
+    on a busy machine the peer's own thread wakes late too, and that is not Choreo's offset. The
+    session beat then is the beat read on receipt less the tempo times that wait."""
 
     tempo: float
     heard: list[Heard] = field(default_factory=list)
 
     async def start(self) -> int:
         import aalink
-        from pythonosc.osc_packet import OscPacket
 
-        loop = asyncio.get_running_loop()
         self.link = aalink.Link(self.tempo)
         self.link.quantum = 4
         self.link.enabled = True
-        peer = self
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
+        self.sock.bind(("127.0.0.1", 0))
+        threading.Thread(target=self._listen, daemon=True).start()
+        return self.sock.getsockname()[1]
 
-        class Protocol(asyncio.DatagramProtocol):
-            def datagram_received(self, data: bytes, addr) -> None:
-                t, beat, tempo = time.monotonic(), float(peer.link.beat), float(peer.link.tempo)
-                for timed in OscPacket(data).messages:
-                    message = timed.message
-                    peer.heard.append(Heard(t, message.address, tuple(message.params), beat, tempo))
+    def _listen(self) -> None:
+        from pythonosc.osc_packet import OscPacket
 
-        transport, _ = await loop.create_datagram_endpoint(Protocol, local_addr=("127.0.0.1", 0))
-        self.transport = transport
-        return transport.get_extra_info("sockname")[1]
+        while True:
+            data, ancillary, _, _ = self.sock.recvmsg(65536, socket.CMSG_SPACE(_TIMESPEC.size))
+            beat, tempo, now, mono = float(self.link.beat), float(self.link.tempo), time.time(), time.monotonic()
+            waited = 0.0
+            for level, kind, value in ancillary:
+                if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS:
+                    seconds, nanoseconds = _TIMESPEC.unpack(value[:_TIMESPEC.size])
+                    waited = max(0.0, now - (seconds + nanoseconds * 1e-9))
+            for timed in OscPacket(data).messages:
+                message = timed.message
+                self.heard.append(Heard(mono - waited, message.address, tuple(message.params),
+                                        beat - waited * tempo / 60.0, tempo, waited))
 
     def since(self, address: str, start: float, end: float) -> list[Heard]:
         return [h for h in self.heard if h.address == address and start <= h.t < end]
@@ -118,6 +140,8 @@ def grid_offsets(peer: Peer, start: float, end: float) -> dict:
         offset = _wrap(np.array([h.beat for h in beats])) * ms_per_beat
         out.update(beat_offset_ms_median=round(float(np.median(offset)), 1),
                    beat_offset_ms_max_abs=round(float(np.abs(offset).max()), 1))
+    if phases:
+        out["peer_read_wait_ms_max"] = round(1000 * max(h.waited for h in phases), 1)
     tempos = [h.args[0] for h in peer.since("/choreo/tempo", start, end)]
     if tempos:
         out["choreo_bpm_median"] = round(float(np.median(tempos)), 2)
@@ -230,8 +254,6 @@ async def lead() -> dict:
 
 
 def _free_port() -> int:
-    import socket
-
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
         sock.bind(("127.0.0.1", 0))
         return sock.getsockname()[1]
