@@ -19,11 +19,11 @@ fires on the frame nearest to it (up to half a frame early) rather than on the f
 
 A frame's Link time is the moment its outputs leave, not the moment the engine starts it: the
 beat is decided before the dance step, and the step and the sinks of a beat frame (the motion
-matcher chooses its clip on a beat) take a few milliseconds, up to ten or more on a busy machine,
-which a beat at the edge of its half frame adds to its offset. The engine says when a frame has
-left (`sent`), and the beat is read at the start time plus the median of the recent beat frames'
-start-to-send times, at most half a frame (Link's own advice: a peer's beat is for when its
-output is seen). The measured offsets against another peer are in docs/stage-sync.md.
+matcher chooses its clip on a beat) take a few milliseconds, more on a busy machine, which a beat
+at the edge of its half frame adds to its offset. Link's own advice is that a beat is for when
+the output is seen: the engine says when a frame has left (`sent`), and the session is read at a
+frame's start plus the median start-to-send time of the recent beat frames, at most half a
+frame. The measured offsets against another peer are in docs/stage-sync.md.
 """
 
 from __future__ import annotations
