@@ -244,3 +244,27 @@ def test_a_broken_beat_or_frame_does_not_stop_the_matched_dance(runtime):
     poses = np.stack(poses)
     assert np.isfinite(poses).all()
     assert np.linalg.norm(np.diff(poses[-30:], axis=0), axis=-1).mean() > 1e-3  # still dancing
+
+
+def test_clips_stay_on_the_live_grid_of_their_level_across_tempo_changes(runtime):
+    """The tempo jumps between 44 and 125 BPM every few beats, so the matcher changes metrical
+    level (2 clip beats per live beat when slow, 1 when fast): every clip still starts on a beat of
+    its level's live grid (a level-2 clip on a beat or half-beat, a level-1 clip on a beat), never
+    on the off-beat a level change used to leave it on."""
+    runtime.reset(3)
+    mel = np.zeros(80, np.float32)
+    periods = [12, 34, 12, 12, 34, 34, 12]
+    beats, since, clip, starts, levels = 0, 0, None, [], set()
+    for _ in range(2400):
+        period = periods[(beats // 3) % len(periods)]
+        runtime.step(mel, BeatPhase(since == 0, since / period, period / FPS), "waltz")
+        matcher = runtime.matcher
+        levels.add(matcher._level)
+        if matcher.clip != clip:  # a clip began within the last frame: at beats + since/period
+            offset = ((beats + since / period) * matcher._level) % 1.0
+            starts.append(min(offset, 1.0 - offset) <= matcher._level / period + 1e-6)
+            clip = matcher.clip
+        since += 1
+        if since == period:
+            beats, since = beats + 1, 0
+    assert {1.0, 2.0} <= levels and len(starts) > 80 and all(starts), (levels, len(starts), np.mean(starts))
