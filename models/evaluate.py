@@ -10,7 +10,8 @@ evaluated model's JSON (at its default temperature).
 
 SPEC: `models/x.onnx`, `models/x.onnx@0.5` (a sampling model at temperature 0.5; `@0.5,iid` draws
 its noise independently every frame, the sampling ablation; `,noguard` turns the stall guard off,
-`,raw` the output smoothing, `,noaccent` the beat accent, `,nopin` the foot pinning),
+`,raw` the output smoothing, `,noaccent` the beat accent, `,accent` the model's beat accent on the
+matched path (off there by default), `,nopin` the foot pinning),
 or a per-style set
 `models/x_per_style.json` (one model per style, Follow the Music's per-style weights), also with
 `@T`. Repeat `--model` to compare in one run.
@@ -36,6 +37,7 @@ from models.generate import dance_to_audio
 from realtime.dance import DEFAULT_MODEL, DanceModelError, DanceRuntime
 from realtime.dance.matcher import MatchWeights
 from realtime.dance.motion_db import MotionDatabase, MotionDatabaseError
+from realtime.dance.planner import load_metadata
 from realtime.pose import Skeleton, decode, rotation_y
 
 FPS = 25
@@ -145,7 +147,7 @@ class Candidate:
     smooth: bool = True
     guard: bool = True
     output_smoothing: bool = True
-    beat_accent: bool = True
+    beat_accent: bool | str = True   # "model": the model's own accent settings, on either path
     foot_pin: bool = True
     motion: str = "matched"
     weights: MatchWeights = MatchWeights()
@@ -160,13 +162,14 @@ class Candidate:
         except ValueError:
             raise DanceModelError(f"bad temperature in model spec {spec!r} (use PATH@0.7)") from None
         terms = [f.name for f in dataclass_fields(MatchWeights)]
-        known = ["gen", "iid", "noguard", "raw", "noaccent", "nopin"] + [f"no{t}" for t in terms]
+        known = ["gen", "iid", "noguard", "raw", "noaccent", "accent", "nopin"] + [f"no{t}" for t in terms]
         unknown = set(flags) - set(known)
         if unknown:
             raise DanceModelError(f"bad option {sorted(unknown)[0]!r} in model spec {spec!r} "
                                   f"(known: {', '.join(known)})")
         smooth, guard, output = "iid" not in flags, "noguard" not in flags, "raw" not in flags
-        accent, pin = "noaccent" not in flags, "nopin" not in flags
+        accent = False if "noaccent" in flags else "model" if "accent" in flags else True
+        pin = "nopin" not in flags
         motion = "generated" if "gen" in flags else "matched"
         weights = MatchWeights().without(*[t for t in terms if f"no{t}" in flags])
         extra = (motion, weights)
@@ -189,6 +192,7 @@ class Candidate:
         return name + (f" T={first.temperature:g}" if first.temperature is not None else "") + \
             ("" if self.smooth else " iid noise") + ("" if self.guard else " no stall guard") + \
             ("" if self.output_smoothing else " unsmoothed") + ("" if self.beat_accent else " no accent") + \
+            (" accent" if self.beat_accent == "model" else "") + \
             ("" if self.foot_pin else " no foot pin") + \
             (" matched" + "".join(f" no {f.name}" for f in dataclass_fields(MatchWeights)
                                   if getattr(self.weights, f.name) == 0)
@@ -205,7 +209,8 @@ class Candidate:
             self._runtimes[key] = DanceRuntime(path, anchor_mode=mode, temperature=self.temperature,
                                                smooth=self.smooth, stall_guard=self.guard,
                                                output_smoothing=self.output_smoothing,
-                                               beat_accent=self.beat_accent,
+                                               beat_accent=load_metadata(path).get("beat_accent") or False
+                                               if self.beat_accent == "model" else self.beat_accent,
                                                foot_pin=self.foot_pin, motion=self.motion,
                                                match_weights=self.weights)
         return self._runtimes[key]
@@ -502,7 +507,7 @@ def main(argv=None) -> int:
         for candidate in candidates:
             if candidate.temperature is not None or \
                     not (candidate.smooth and candidate.guard and candidate.output_smoothing
-                         and candidate.beat_accent and candidate.foot_pin) \
+                         and candidate.beat_accent is True and candidate.foot_pin) \
                     or "*" not in candidate.models:
                 continue  # store only what the model does at its own default settings
             meta_path = candidate.default_path.with_suffix(".json")
