@@ -30,6 +30,9 @@ from realtime.style.stream import analysed_frames
 FPS = 25
 CHECK_AT_S = 15.0
 FIT_SECONDS = 30.0  # the decision is made in a song's first seconds: fit on what is heard then
+# Dances of the Tang 2018 set danced to one song (its README, "Splits"): a cross-validation that
+# left out one while training on the other would test on a song it trained on.
+SHARED_SONGS = (("T_1", "T_9"),)
 
 
 @dataclass
@@ -131,9 +134,15 @@ def summarise(rows: list[dict]) -> dict:
             "time_right_after_15s": round(float(np.mean([r["right_after_15s"] for r in rows])), 3)}
 
 
+def same_song(song_id: str) -> set[str]:
+    """The ids of the dances to this dance's song, itself included."""
+    return next((set(group) for group in SHARED_SONGS if song_id in group), {song_id})
+
+
 def cross_validate(songs: list[Song], l2: float) -> list[dict]:
-    """Leave one song out: each song is judged by a model fitted on all the others."""
-    return [replay(fit(songs[:i] + songs[i + 1:], l2), song) for i, song in enumerate(songs)]
+    """Leave one song out: each dance is judged by a model fitted on the dances to other songs."""
+    return [replay(fit([other for other in songs if other.id not in same_song(song.id)], l2), song)
+            for song in songs]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -163,7 +172,7 @@ def main(argv: list[str] | None = None) -> int:
             save_cache(args.features_cache, description, songs)
     train = [songs[r["id"]] for r in rows if r["split"] == "train"]
     valid = [songs[r["id"]] for r in rows if r["split"] == "valid"]
-    grid = [args.l2] if args.l2 is not None else [1e-2, 3e-2, 1e-1]
+    grid = [args.l2] if args.l2 is not None else [1e-2, 3e-2, 1e-1, 3e-1, 1.0, 3.0]
     cv = {}
     for l2 in grid:
         cv[l2] = cross_validate(train, l2)
@@ -175,7 +184,7 @@ def main(argv: list[str] | None = None) -> int:
             "l2": best, "l2_grid": grid, "data_sha256": data_hash(root),
             "train_ids": [s.id for s in train], "valid_ids": [s.id for s in valid],
             "command": "python -m models.train_style " + shlex.join(argv if argv is not None else sys.argv[1:]),
-            "cross_validation": {"kind": "leave one train song out", **summarise(cv[best]), "per_song": cv[best]},
+            "cross_validation": {"kind": "leave one train song out (T_1 and T_9 share one)", **summarise(cv[best]), "per_song": cv[best]},
             "valid": {**summarise(valid_rows), "per_song": valid_rows},
             "train_seconds": round(time.monotonic() - started, 1)}
     args.out.parent.mkdir(parents=True, exist_ok=True)

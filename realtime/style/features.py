@@ -6,14 +6,20 @@ From the engine's own log-mel frames (`realtime.mel.StreamingMel`) and the beat 
   from one frame to the next), read at fixed lags of 0.2 ... 4 s (where beat and bar come back:
   0.5 and 2 s for a cha-cha, 0.7 and 2.1 s for a waltz) and at 0.5 ... 8 beats of the tracker's
   period, so the bar length (3 beats for a waltz, 4 for the rest) shows whatever the tempo;
+* rhythm, finely: the same autocorrelation at every frame lag up to 1.6 s (the shape of the beat:
+  its half beats, swing, the "cha-cha-cha" between beats 4 and 1);
+* timbre: the spectral shape, the mean log energy of 8 equal groups of mel bands less the frame's
+  mean (loudness apart), a running mean (a tango's bandoneon and staccato strings against a
+  cha-cha's Latin percussion at the same tempo);
 * tempo: log2(BPM / 120) folded onto one octave (cos, sin: a tracker that hears 87 or 174 BPM
   says the same) and the tracker's confidence, each a running mean. The unfolded tempo was
   left out: the tracker's octave errors in a song's first seconds (a tango heard at half tempo)
   made it pull towards the wrong style.
 
-Timbre (the mean and spread of the spectral shape in 10 bands), a second autocorrelation of the
-bass bands, and the beat tracker's meter (how often `BeatState.meter` says 3/4) were tried and left
-out: none raised the leave-one-song-out cross-validation (docs/style.md). Running means weigh every frame equally for the first `memory_s` of music (so the
+The spread of the spectral shape, the flux per band group, the flux per quarter of the beat, the
+unfolded tempo and the beat tracker's meter (how often `BeatState.meter` says 3/4; in a song's first
+15 s it says so for rumbas as often as for waltzes) were tried and left out: none raised the
+leave-one-song-out cross-validation (docs/style.md). Running means weigh every frame equally for the first `memory_s` of music (so the
 first seconds already give a usable vector), then forget with that time constant (a new song in a
 live set takes over). Silent frames are skipped; `silence_reset_s` of silence starts the summary
 afresh. The same object makes the training features (`models/train_style.py`) and the live ones.
@@ -31,6 +37,8 @@ from realtime.mel import MelConfig
 BEAT_MULTIPLES = (0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0)
 FIXED_LAGS_S = tuple(np.geomspace(0.2, 4.0, 16).round(3).tolist())
 MAX_LAG_S = 8.0
+SHORT_LAGS_S = 1.6  # every frame lag up to this
+TIMBRE_GROUPS = 8
 
 
 class StyleFeatures:
@@ -54,9 +62,21 @@ class StyleFeatures:
         self._lag_axis = np.arange(self._lags, dtype=np.float64)
         self._fixed_lags = np.asarray(FIXED_LAGS_S) * self.fps
         self._beat_multiples = np.asarray(BEAT_MULTIPLES)
+        self._short = round(SHORT_LAGS_S * self.fps)
+        if mel_config.n_mels % TIMBRE_GROUPS:
+            raise ValueError(f"the style features need a multiple of {TIMBRE_GROUPS} mel bands, "
+                             f"not {mel_config.n_mels}")
+        # band-group means less the frame's mean, as one product; numpy's .mean() costs more than
+        # a sum on arrays this small (10-20 us a call here), so the flux is a sum times 1/n too
+        n = mel_config.n_mels
+        self._timbre_matrix = np.kron(np.eye(TIMBRE_GROUPS), np.full((n // TIMBRE_GROUPS, 1), TIMBRE_GROUPS / n))
+        self._timbre_matrix = (self._timbre_matrix - 1.0 / n).astype(np.float32)
+        self._per_band = 1.0 / n
         self.names = ([f"acf_{lag:g}_s" for lag in FIXED_LAGS_S]
                       + [f"acf_{m:g}_beats" for m in BEAT_MULTIPLES]
-                      + ["tempo_octave_cos", "tempo_octave_sin", "tempo_confidence"])
+                      + ["tempo_octave_cos", "tempo_octave_sin", "tempo_confidence"]
+                      + [f"acf_{k}_frames" for k in range(1, self._short + 1)]
+                      + [f"timbre_{g}" for g in range(TIMBRE_GROUPS)])
         self.reset()
 
     @property
@@ -70,6 +90,7 @@ class StyleFeatures:
         self._previous: np.ndarray | None = None
         self._tempo = [0.0, 0.0, 0.0]  # running means: the tempo's octave cos and sin, confidence
         self._flux_mean = 0.0
+        self._timbre = np.zeros(TIMBRE_GROUPS)
         self._acf = np.zeros(self._lags)
         self._ring[:] = 0.0
         self._at = 0
@@ -89,7 +110,7 @@ class StyleFeatures:
         self._silent = 0
         previous = self._previous if self._previous is not None else mel_frame
         self._previous = mel_frame
-        flux = float(np.maximum(mel_frame - previous, 0.0).mean())
+        flux = float(np.maximum(mel_frame - previous, 0.0).sum()) * self._per_band
         self.frames += 1
         alpha = max(1.0 / self.frames, self._min_alpha)
         bpm = float(beat_state.bpm) if beat_state is not None else 0.0
@@ -99,6 +120,7 @@ class StyleFeatures:
         else:
             sample = (0.0, 0.0, 0.0)
         self._tempo = [mean + alpha * (value - mean) for mean, value in zip(self._tempo, sample)]
+        self._timbre += alpha * (mel_frame @ self._timbre_matrix - self._timbre)
         # running autocorrelation of the centred flux: each value times the window of its past,
         # taken in one product per `every` frames (per frame it was most of the cost)
         self._flux_mean += alpha * (flux - self._flux_mean)
@@ -129,7 +151,8 @@ class StyleFeatures:
         if self._pending:
             self._take_pending()
         out = np.zeros(self.size)
-        fixed, beats = len(FIXED_LAGS_S), len(BEAT_MULTIPLES)
+        fixed, beats, short = len(FIXED_LAGS_S), len(BEAT_MULTIPLES), self._short
+        tempo = fixed + beats + len(self._tempo)
         if self.frames and self._acf[0] > 0:
             lags = self._fixed_lags
             if bpm > 0:
@@ -137,12 +160,16 @@ class StyleFeatures:
             reach = min(self.frames, self._lags) - 1  # lags not yet heard read 0
             values = np.interp(lags, self._lag_axis, self._acf) / self._acf[0]
             out[:lags.size] = np.where(lags <= reach, values, 0.0)
-        out[fixed + beats:] = self._tempo
+            out[tempo:tempo + short] = np.where(self._lag_axis[1:short + 1] <= reach,
+                                                self._acf[1:short + 1] / self._acf[0], 0.0)
+        out[fixed + beats:tempo] = self._tempo
+        out[tempo + short:] = self._timbre
         return out
 
     def describe(self) -> dict:
         """The parameters a trained style model must match."""
         return {"beat_multiples": list(BEAT_MULTIPLES), "fixed_lags_s": list(FIXED_LAGS_S),
-                "max_lag_s": MAX_LAG_S, "memory_s": 1.0 / (self._min_alpha * self.fps),
+                "max_lag_s": MAX_LAG_S, "short_lags_s": SHORT_LAGS_S, "timbre_groups": TIMBRE_GROUPS,
+                "memory_s": 1.0 / (self._min_alpha * self.fps),
                 "silence_level": self._silence_level, "silence_reset_s": self._silence_frames / self.fps,
                 "every_frames": self._every, "min_frames": self._min_frames, "names": self.names}
