@@ -268,3 +268,35 @@ def test_clips_stay_on_the_live_grid_of_their_level_across_tempo_changes(runtime
         if since == period:
             beats, since = beats + 1, 0
     assert {1.0, 2.0} <= levels and len(starts) > 80 and all(starts), (levels, len(starts), np.mean(starts))
+
+
+def test_the_trackers_jumps_neither_pop_nor_rush_the_dance(runtime):
+    """At two clip beats per live beat the tracker's phase jumps by half a beat, later it doubles its
+    tempo mid-beat (a new grid, the phase restarting). The jump used to make the cursor catch up
+    half a beat at 2.5x, when the clips' beats were on live beats already (a rush); entering the
+    next clip on the new grid must be inertialized, even into the clip that follows (entered
+    half-way without, a real song popped a toe at 21 m/s)."""
+    runtime.reset(5)
+    mel = np.zeros(80, np.float32)
+    poses, sources, levels = [], [], []
+    period, phase = 22, 0.0
+    for k in range(400):
+        if k == 200:                      # 200 = 9 beats + 2 frames: phase 0.09 -> 0.59
+            phase += 0.5
+        elif k == 300:                    # tempo doubled: beats twice as often, the phase restarts
+            period, phase = 11, 0.1
+        poses.append(runtime.step(mel, BeatPhase(k == 300 or phase < 1 / period, phase, period / FPS),
+                                  "tango"))
+        sources.append(runtime.matcher.source)
+        levels.append(runtime.matcher._level)
+        phase = (phase + 1 / period) % 1.0
+    db = runtime.matcher.db
+    clip_frames = np.median(db.beat_period[db.beat_style == db.styles.index("tango")]) * FPS
+    assert levels[199] == 2.0
+    advance = [x - before for (d, x), (d_before, before) in zip(sources[200:230], sources[199:229])
+               if d == d_before and 0 < x - before < 20]
+    assert max(advance) <= 1.6 * 2.0 * clip_frames / 22, (max(advance), 2.0 * clip_frames / 22)
+    step = np.linalg.norm(np.diff(np.stack(poses), axis=0), axis=-1).max(1)
+    real = np.concatenate([np.linalg.norm(np.diff(np.load(shared_path(
+        "data", "tang2018", "motion", f"{i}.npy")), axis=0), axis=-1).max(1) for i in ("T_1", "C_1")])
+    assert step[298:312].max() <= np.percentile(real, 99.5), step[298:312].max()

@@ -234,9 +234,13 @@ class MotionMatcher:
             pick = int(np.argmin(cost))
         return pick, float(levels[pick])
 
-    def _enter(self, clip: int, level: float, u: float, advance: float, mid_clip: bool = False) -> None:
-        """Switch to `clip` at position u (the old clip's motion continues into the offset)."""
-        natural = clip == self._continuation(mid_clip)
+    def _enter(self, clip: int, level: float, u: float, advance: float, mid_clip: bool = False,
+               carried: float | None = None) -> None:
+        """Switch to `clip` at position u (the old clip's motion continues into the offset);
+        `carried`, where playing straight on would be: entering elsewhere is a jump, inertialized
+        like a switch even into the clip that follows."""
+        jump = carried is not None and abs(u - carried) > GRID_TOLERANCE
+        natural = clip == self._continuation(mid_clip) and not jump
         if natural and mid_clip:
             self._u = u  # the clip playing won: nothing changes
             return
@@ -278,7 +282,10 @@ class MotionMatcher:
             self._live += change + 1.0 if change < -0.5 else change
             self._phase = phase
             nominal = 1.0 / (period_s * self.fps)
-            step = min(max(self._live - self._cursor, 0.5 * nominal), CATCH_UP * nominal)
+            lag = self._live - self._cursor  # beats, this frame's advance included
+            whole = round(lag * self._level) / self._level  # whole clips of this level: the clip's
+            self._cursor += whole                            # beats land on live beats either way,
+            step = min(max(lag - whole, 0.5 * nominal), CATCH_UP * nominal)  # so no catching up
             self._cursor += step
             clip_frames = self._end[self.clip] - self._frames[self.clip]
             advance = step * self._level * clip_frames
@@ -291,8 +298,12 @@ class MotionMatcher:
                 # the live beat count the next clip starts at: where this one ended, or now
                 start = self._cursor - (u - 1.0) / self._level if not mid_clip else None
                 clip, level = self._choose(style, energy, music, proposal, period_s, mid_clip, start)
-                self._enter(clip, level, (self._cursor * level) % 1.0 if not mid_clip or
-                            level != self._level else u, advance, mid_clip)
+                carried = u if mid_clip else (u - 1.0) * level / self._level
+                aligned = (self._cursor * level) % 1.0  # on the grid of the clip's level
+                if min(abs(aligned - carried), 1.0 - abs(aligned - carried)) < GRID_TOLERANCE:
+                    aligned = carried
+                self._enter(clip, level, aligned if not mid_clip or level != self._level else u,
+                            advance, mid_clip, carried)
                 self._decided_style, self._decided_energy = np.array(style, np.float64), energy
             else:
                 self._u = u
