@@ -4,10 +4,7 @@ A clip is the stretch of a training dance from one of its beats to the next. The
 time-warped so that its beats land on the live tracker's beats: its cursor advances in beat units
 with the tracker's phase (a clip plays at 1/TEMPO_RANGE..TEMPO_RANGE of its captured speed, a
 metrical level of 1/2, 1 or 2 clip beats per live beat chosen per clip), and catches up with phase
-corrections at up to CATCH_UP x the nominal rate instead of jumping. A clip's beats stay on the live
-grid of its level (level 1 on the live beats, 2 on beats and half-beats, 1/2 on every other beat):
-a clip starts only where its level's grid has a beat, so a change of level never leaves the dance
-playing on the off-beat. When a clip ends (and at once
+corrections at up to CATCH_UP x the nominal rate instead of jumping. When a clip ends (and at once
 when a control changes) the next one is chosen by a cost whose terms are in `MatchWeights`:
 
 - continuity: the pose and velocity now against the candidate's start (feet, hands, root motion);
@@ -50,7 +47,6 @@ DUPLICATE_Z = 0.1             # beat poses this close (mean |z|) are the same ca
 FIRST_CHOICES = 16            # a dance starts from one of this many best clips, picked by the seed
 PLANNER_FINALISTS = 512       # the planner's exact term is priced for the clips cheapest on its estimate
 GAUSS_L1_OVER_L2 = math.sqrt(2.0 / math.pi)
-GRID_TOLERANCE = 0.05         # clip beats: a start this near a level's grid beat is on it
 
 
 @dataclass(frozen=True)
@@ -110,7 +106,7 @@ class MotionMatcher:
         self.clip: int | None = None        # the beat index whose clip plays
         self._level = 1.0
         self._u = 0.0                         # position in the clip, 0..1 (clip beats)
-        self._live = self._cursor = 0.0       # live beats heard / followed, cumulative (integer on a beat)
+        self._live = self._cursor = 0.0       # live beats heard / followed, cumulative
         self._phase: float | None = None
         self._run_frames = 0                  # frames of one training dance played straight
         self._out: np.ndarray | None = None
@@ -141,12 +137,9 @@ class MotionMatcher:
     # -- choosing ---------------------------------------------------------------------------------
     def costs(self, style: np.ndarray, energy: float, music: np.ndarray | None,
               proposal: np.ndarray | None, period_s: float,
-              natural: int | None = None, bar: int = 0,
-              start: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+              natural: int | None = None, bar: int = 0) -> tuple[np.ndarray, np.ndarray]:
         """Cost of every clip (inf = not allowed) and the metrical level each would play at;
-        `natural`, the clip that plays on without a switch, is exempt from the reuse window;
-        `start`, the live beat count the clip would start at, keeps only the levels with a beat
-        there (where any clip of such a level is allowed).
+        `natural`, the clip that plays on without a switch, is exempt from the reuse window.
 
         The terms are priced only for the clips allowed (tempo in range, not played lately, of a
         style with at least half the leading weight, whose style term could not be outbid
@@ -163,9 +156,7 @@ class MotionMatcher:
         recent = self._last_used > self.frame - REUSE_WINDOW_S * self.fps
         if natural is not None:
             recent[natural] = False
-        on_grid = np.ones(len(warp), bool) if start is None else \
-            np.abs(np.exp(level) * start - np.rint(np.exp(level) * start)) < GRID_TOLERANCE
-        for narrower in (on_grid, ~recent, style_cost[self.db.beat_style] <= 0.5 * w.style):
+        for narrower in (~recent, style_cost[self.db.beat_style] <= 0.5 * w.style):
             if (allowed & narrower).any():
                 allowed &= narrower
         if not allowed.any():
@@ -208,14 +199,14 @@ class MotionMatcher:
         return nxt if nxt is not None and self.db.has_next[self.clip] and \
             self.db.beat_dance[nxt] == self.db.beat_dance[self.clip] else None
 
-    def _choose(self, style, energy, music, proposal, period_s, mid_clip: bool = False,
-                start: float | None = None) -> tuple[int, float]:
+    def _choose(self, style, energy, music, proposal, period_s,
+                mid_clip: bool = False) -> tuple[int, float]:
         natural = self._continuation(mid_clip)
         bar = 0
         if self._bar and self._meter:  # the live beat the clip starts on: the last, or the one due
             bar = self._bar if mid_clip or self._phase < 0.5 else self._bar % self._meter + 1
         cost, levels = self.costs(style, energy, music, proposal, period_s,
-                                  natural if mid_clip else None, bar, start)
+                                  natural if mid_clip else None, bar)
         if natural is not None:
             cost[natural] -= self.weights.continuation
         if natural is not None and self._run_frames >= (MAX_VERBATIM_S - 2 * period_s) * self.fps:
@@ -234,13 +225,9 @@ class MotionMatcher:
             pick = int(np.argmin(cost))
         return pick, float(levels[pick])
 
-    def _enter(self, clip: int, level: float, u: float, advance: float, mid_clip: bool = False,
-               carried: float | None = None) -> None:
-        """Switch to `clip` at position u (the old clip's motion continues into the offset);
-        `carried`, where playing straight on would be: entering elsewhere is a jump, inertialized
-        like a switch even into the clip that follows."""
-        jump = carried is not None and abs(u - carried) > GRID_TOLERANCE
-        natural = clip == self._continuation(mid_clip) and not jump
+    def _enter(self, clip: int, level: float, u: float, advance: float, mid_clip: bool = False) -> None:
+        """Switch to `clip` at position u (the old clip's motion continues into the offset)."""
+        natural = clip == self._continuation(mid_clip)
         if natural and mid_clip:
             self._u = u  # the clip playing won: nothing changes
             return
@@ -273,7 +260,7 @@ class MotionMatcher:
         period_s = min(max(period_s, 0.2), 2.0)
         self._bar, self._meter = bar_position, meter
         if self._phase is None:  # first frame: start a clip at the live phase
-            self._phase = self._live = self._cursor = phase
+            self._phase = phase
             clip, level = self._choose(style, energy, music, proposal, period_s)
             self._enter(clip, level, (phase * level) % 1.0, 1.0)
             self._decided_style, self._decided_energy = np.array(style, np.float64), energy
@@ -282,10 +269,7 @@ class MotionMatcher:
             self._live += change + 1.0 if change < -0.5 else change
             self._phase = phase
             nominal = 1.0 / (period_s * self.fps)
-            lag = self._live - self._cursor  # beats, this frame's advance included
-            whole = round(lag * self._level) / self._level  # whole clips of this level: the clip's
-            self._cursor += whole                            # beats land on live beats either way,
-            step = min(max(lag - whole, 0.5 * nominal), CATCH_UP * nominal)  # so no catching up
+            step = min(max(self._live - self._cursor, 0.5 * nominal), CATCH_UP * nominal)
             self._cursor += step
             clip_frames = self._end[self.clip] - self._frames[self.clip]
             advance = step * self._level * clip_frames
@@ -295,15 +279,9 @@ class MotionMatcher:
             if u >= 1.0 or changed:
                 mid_clip = u < 1.0
                 self._u = min(u, 1.0)
-                # the live beat count the next clip starts at: where this one ended, or now
-                start = self._cursor - (u - 1.0) / self._level if not mid_clip else None
-                clip, level = self._choose(style, energy, music, proposal, period_s, mid_clip, start)
-                carried = u if mid_clip else (u - 1.0) * level / self._level
-                aligned = (self._cursor * level) % 1.0  # on the grid of the clip's level
-                if min(abs(aligned - carried), 1.0 - abs(aligned - carried)) < GRID_TOLERANCE:
-                    aligned = carried
-                self._enter(clip, level, aligned if not mid_clip or level != self._level else u,
-                            advance, mid_clip, carried)
+                clip, level = self._choose(style, energy, music, proposal, period_s, mid_clip)
+                self._enter(clip, level, u if mid_clip else (u - 1.0) * level / self._level,
+                            advance, mid_clip)
                 self._decided_style, self._decided_energy = np.array(style, np.float64), energy
             else:
                 self._u = u
