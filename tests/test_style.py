@@ -67,7 +67,7 @@ def test_glide_commits_to_the_likeliest_within_decide_s() -> None:
 
 
 def test_rhythm_autocorrelation_is_the_running_mean_of_lagged_products() -> None:
-    """The batched update equals the plain definition: acf[lag] = running mean over frames t of
+    """The in-place update equals the plain definition: acf[lag] = running mean over frames t of
     c_t c_(t - lag), the centred flux, with weight 1/n for the first memory_s then fixed."""
     config = MelConfig(22050, FPS)
     features = StyleFeatures(config, memory_s=2.0)

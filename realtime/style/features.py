@@ -53,12 +53,8 @@ class StyleFeatures:
         self._silence_level = silence_level
         self._silence_frames = round(silence_reset_s * self.fps)
         self._lags = int(MAX_LAG_S * self.fps) + 1
-        # Flux history, stored twice so that each frame's window of the last `lags` values is one
-        # slice, and `every` longer so the windows of the frames waiting for the batched
-        # autocorrelation update are still intact when it runs.
-        self._span = self._lags + self._every
-        self._ring = np.zeros(2 * self._span)
-        self._windows = np.lib.stride_tricks.sliding_window_view(self._ring, self._lags)
+        # Flux history, newest first, stored twice so that the last `lags` values are one slice
+        self._ring = np.zeros(2 * self._lags)
         self._lag_axis = np.arange(self._lags, dtype=np.float64)
         self._fixed_lags = np.asarray(FIXED_LAGS_S) * self.fps
         self._beat_multiples = np.asarray(BEAT_MULTIPLES)
@@ -66,12 +62,20 @@ class StyleFeatures:
         if mel_config.n_mels % TIMBRE_GROUPS:
             raise ValueError(f"the style features need a multiple of {TIMBRE_GROUPS} mel bands, "
                              f"not {mel_config.n_mels}")
-        # band-group means less the frame's mean, as one product; numpy's .mean() costs more than
-        # a sum on arrays this small (10-20 us a call here), so the flux is a sum times 1/n too
+        # band-group means less the frame's mean, as one product (of the running mean log-mel: the
+        # timbre is linear in it); numpy's .mean() costs more than a sum on arrays this small
+        # (10-20 us a call here), so the flux is a sum times 1/n too
         n = mel_config.n_mels
         self._timbre_matrix = np.kron(np.eye(TIMBRE_GROUPS), np.full((n // TIMBRE_GROUPS, 1), TIMBRE_GROUPS / n))
-        self._timbre_matrix = (self._timbre_matrix - 1.0 / n).astype(np.float32)
+        self._timbre_matrix -= 1.0 / n
         self._per_band = 1.0 / n
+        # The running means that take each frame with the same weight, as one array updated in
+        # place (means <- (1 - alpha) means + alpha sample: the fewest numpy calls a frame, the
+        # same each frame): the flux autocorrelation at lags 0 ... max_lag, the log-mel per band.
+        self._means = np.zeros(self._lags + n)
+        self._acf, self._mel_mean = self._means[:self._lags], self._means[self._lags:]
+        self._sample = np.zeros(self._lags + n)
+        self._sample_acf, self._sample_mel = self._sample[:self._lags], self._sample[self._lags:]
         self.names = ([f"acf_{lag:g}_s" for lag in FIXED_LAGS_S]
                       + [f"acf_{m:g}_beats" for m in BEAT_MULTIPLES]
                       + ["tempo_octave_cos", "tempo_octave_sin", "tempo_confidence"]
@@ -90,11 +94,9 @@ class StyleFeatures:
         self._previous: np.ndarray | None = None
         self._tempo = [0.0, 0.0, 0.0]  # running means: the tempo's octave cos and sin, confidence
         self._flux_mean = 0.0
-        self._timbre = np.zeros(TIMBRE_GROUPS)
-        self._acf = np.zeros(self._lags)
+        self._means[:] = 0.0
         self._ring[:] = 0.0
         self._at = 0
-        self._pending: list[tuple[int, float, float]] = []  # (window row, alpha, centred flux)
 
     def process(self, mel_frame: np.ndarray, beat_state: BeatState | None) -> np.ndarray | None:
         """Take one frame: log-mel [n_mels] and the tracker's newest state (None before its first).
@@ -120,50 +122,40 @@ class StyleFeatures:
         else:
             sample = (0.0, 0.0, 0.0)
         self._tempo = [mean + alpha * (value - mean) for mean, value in zip(self._tempo, sample)]
-        self._timbre += alpha * (mel_frame @ self._timbre_matrix - self._timbre)
-        # running autocorrelation of the centred flux: each value times the window of its past,
-        # taken in one product per `every` frames (per frame it was most of the cost)
+        # the autocorrelation's sample: the centred flux times its past, newest first
         self._flux_mean += alpha * (flux - self._flux_mean)
         centred = flux - self._flux_mean
-        at, span = self._at, self._span
-        self._ring[at] = self._ring[at + span] = centred
-        self._pending.append((at + span - self._lags + 1, alpha, centred))
-        self._at = (at + 1) % span
-        if self.frames % self._every:
+        at, lags = self._at, self._lags
+        self._ring[at] = self._ring[at + lags] = centred
+        np.multiply(self._ring[at:at + lags], alpha * centred, out=self._sample_acf)
+        np.multiply(mel_frame, alpha, out=self._sample_mel)
+        self._means *= 1.0 - alpha
+        self._means += self._sample
+        self._at = (at - 1) % lags
+        if self.frames % self._every or self.frames < self._min_frames:
             return None
-        self._take_pending()
-        return self.vector(bpm) if self.frames >= self._min_frames else None
-
-    def _take_pending(self) -> None:
-        """acf <- acf * prod(1 - a_j) + sum_j a_j c_j window_j prod_{i > j}(1 - a_i)."""
-        rows, weights, keep = [], [], 1.0
-        for row, alpha, centred in reversed(self._pending):
-            rows.append(row)
-            weights.append(alpha * centred * keep)
-            keep *= 1.0 - alpha
-        self._pending.clear()
-        products = np.asarray(weights) @ self._windows[rows]  # oldest ... newest lag
-        self._acf *= keep
-        self._acf += products[::-1]
+        return self.vector(bpm)
 
     def vector(self, bpm: float) -> np.ndarray:
         """The features now, float64 [size] (zeros before any music); `bpm` places the beat lags."""
-        if self._pending:
-            self._take_pending()
         out = np.zeros(self.size)
         fixed, beats, short = len(FIXED_LAGS_S), len(BEAT_MULTIPLES), self._short
         tempo = fixed + beats + len(self._tempo)
-        if self.frames and self._acf[0] > 0:
+        acf, zero = self._acf, float(self._acf[0])
+        if self.frames and zero > 0:
             lags = self._fixed_lags
             if bpm > 0:
                 lags = np.concatenate((lags, self._beat_multiples * (60.0 * self.fps / bpm)))
             reach = min(self.frames, self._lags) - 1  # lags not yet heard read 0
-            values = np.interp(lags, self._lag_axis, self._acf) / self._acf[0]
-            out[:lags.size] = np.where(lags <= reach, values, 0.0)
-            out[tempo:tempo + short] = np.where(self._lag_axis[1:short + 1] <= reach,
-                                                self._acf[1:short + 1] / self._acf[0], 0.0)
+            values = np.interp(lags, self._lag_axis, acf)
+            values /= zero
+            values[lags > reach] = 0.0
+            out[:lags.size] = values
+            out[tempo:tempo + short] = acf[1:short + 1]
+            out[tempo:tempo + short] /= zero
+            out[tempo + reach:tempo + short] = 0.0  # lag k sits at tempo + k - 1
         out[fixed + beats:tempo] = self._tempo
-        out[tempo + short:] = self._timbre
+        out[tempo + short:] = self._mel_mean @ self._timbre_matrix
         return out
 
     def describe(self) -> dict:
