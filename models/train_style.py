@@ -2,9 +2,9 @@
 
 Every train and valid song of the Tang 2018 set is streamed through the live analysis
 (`realtime.style.stream.analysed_frames` -> `StyleFeatures`, the show's own code), giving the
-feature vectors the classifier would see at each decision, from the first seconds on. A softmax
-regression is fitted on the **train** songs only (each song weighs the same within its style, each
-style the same). It is checked by a leave-one-song-out cross-validation on train (every train song
+feature vectors the classifier would see at each decision, from the first seconds on. A linear
+discriminant analysis is fitted on the **train** songs only (each song weighs the same within its
+style, each style the same). It is checked by a leave-one-song-out cross-validation on train (every train song
 classified by a model that never heard it, run through the live glide frame by frame) and on the
 5 valid songs; both results go into the model's metadata (`models/style.json`).
 """
@@ -65,9 +65,13 @@ def sample_weights(songs: list[Song]) -> np.ndarray:
                            for song in songs])
 
 
-def fit(songs: list[Song], l2: float, stride: int = 5, iterations: int = 15) -> StyleModel:
-    """Softmax regression (weighted cross-entropy + l2 on the standardised weights), by Newton's
-    method; fitted on every `stride`-th vector (one a second) of each song's first FIT_SECONDS."""
+def fit(songs: list[Song], shrinkage: float, stride: int = 5) -> StyleModel:
+    """Linear discriminant analysis on standardised features: one mean per style, one pooled
+    within-style covariance shrunk towards a multiple of the identity (`shrinkage` 0 ... 1), equal
+    priors; fitted on every `stride`-th vector (one a second) of each song's first FIT_SECONDS,
+    each weighted as `sample_weights`. Its class scores are linear, so the live model is the same
+    product as a softmax regression's; with 49 songs it estimates fewer free numbers (the
+    covariance is shared and shrunk) and scored higher in the cross-validation (docs/style.md)."""
     early = [s.due < FIT_SECONDS * FPS for s in songs]
     thinned = [Song(s.id, s.style, s.frames, s.due[keep][::stride], s.vectors[keep][::stride])
                for s, keep in zip(songs, early)]
@@ -77,30 +81,15 @@ def fit(songs: list[Song], l2: float, stride: int = 5, iterations: int = 15) -> 
     w = w / w.sum()
     mean = w @ x
     scale = np.sqrt(w @ (x - mean) ** 2) + 1e-6
-    design = np.hstack([(x - mean) / scale, np.ones((len(x), 1))])
-    n, k = design.shape[1], len(STYLES)
-    onehot = np.eye(k)[y]
-    penalty = np.full(n, l2)
-    penalty[-1] = 1e-6  # (almost) no penalty on the bias
-    params = np.zeros((n, k))
-    for _ in range(iterations):
-        logits = design @ params
-        p = np.exp(logits - logits.max(axis=1, keepdims=True))
-        p /= p.sum(axis=1, keepdims=True)
-        grad = design.T @ ((p - onehot) * w[:, None]) + penalty[:, None] * params
-        hessian = np.zeros((n * k, n * k))
-        for a in range(k):
-            for b in range(a, k):
-                curvature = w * p[:, a] * ((a == b) - p[:, b])
-                block = (design * curvature[:, None]).T @ design
-                hessian[a * n:(a + 1) * n, b * n:(b + 1) * n] = block
-                hessian[b * n:(b + 1) * n, a * n:(a + 1) * n] = block
-        hessian += np.diag(np.tile(penalty, k))
-        step = np.linalg.solve(hessian, grad.T.reshape(-1)).reshape(k, n).T
-        params -= step
-        if np.abs(step).max() < 1e-6:
-            break
-    return StyleModel(STYLES, mean, scale, params[:-1], params[-1])
+    z = (x - mean) / scale
+    centres = np.stack([w[y == k] @ z[y == k] / w[y == k].sum() for k in range(len(STYLES))])
+    within = z - centres[y]
+    covariance = (within * w[:, None]).T @ within
+    covariance = ((1.0 - shrinkage) * covariance
+                  + shrinkage * np.trace(covariance) / len(covariance) * np.eye(len(covariance)))
+    weights = np.linalg.solve(covariance, centres.T)  # [F, styles]
+    bias = -0.5 * np.sum(centres.T * weights, axis=0)
+    return StyleModel(STYLES, mean, scale, weights, bias)
 
 
 def replay(model: StyleModel, song: Song) -> dict:
@@ -139,9 +128,9 @@ def same_song(song_id: str) -> set[str]:
     return next((set(group) for group in SHARED_SONGS if song_id in group), {song_id})
 
 
-def cross_validate(songs: list[Song], l2: float) -> list[dict]:
+def cross_validate(songs: list[Song], shrinkage: float) -> list[dict]:
     """Leave one song out: each dance is judged by a model fitted on the dances to other songs."""
-    return [replay(fit([other for other in songs if other.id not in same_song(song.id)], l2), song)
+    return [replay(fit([other for other in songs if other.id not in same_song(song.id)], shrinkage), song)
             for song in songs]
 
 
@@ -149,7 +138,8 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--data", default=None, help="Tang 2018 folder (default ../shared/data/tang2018 or $CHOREO_TANG2018)")
     p.add_argument("--out", type=Path, default=DEFAULT_STYLE_MODEL, help="weights .npz (its .json beside it)")
-    p.add_argument("--l2", type=float, default=None, help="l2 penalty (default: the best of a grid by the cross-validation)")
+    p.add_argument("--shrinkage", type=float, default=None,
+                   help="covariance shrinkage 0-1 (default: the best of a grid by the cross-validation)")
     p.add_argument("--features-cache", type=Path, default=None,
                    help="keep the streamed features in this .npz (reused while the feature code is unchanged)")
     args = p.parse_args(argv)
@@ -172,16 +162,18 @@ def main(argv: list[str] | None = None) -> int:
             save_cache(args.features_cache, description, songs)
     train = [songs[r["id"]] for r in rows if r["split"] == "train"]
     valid = [songs[r["id"]] for r in rows if r["split"] == "valid"]
-    grid = [args.l2] if args.l2 is not None else [1e-2, 3e-2, 1e-1, 3e-1, 1.0, 3.0]
+    grid = [args.shrinkage] if args.shrinkage is not None else [0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9]
     cv = {}
-    for l2 in grid:
-        cv[l2] = cross_validate(train, l2)
-        print(f"l2 {l2:g}: cross-validation {summarise(cv[l2])}", file=sys.stderr)
-    best = max(grid, key=lambda l2: (summarise(cv[l2])["accuracy_at_15s"], summarise(cv[l2])["time_right_after_15s"]))
+    for shrinkage in grid:
+        cv[shrinkage] = cross_validate(train, shrinkage)
+        print(f"shrinkage {shrinkage:g}: cross-validation {summarise(cv[shrinkage])}", file=sys.stderr)
+    best = max(grid, key=lambda k: (summarise(cv[k])["accuracy_at_15s"], summarise(cv[k])["time_right_after_15s"]))
     model = fit(train, best)
     valid_rows = [replay(model, song) for song in valid]
-    meta = {"mel": config.describe(), "features": description, "classifier": "softmax regression",
-            "l2": best, "l2_grid": grid, "data_sha256": data_hash(root),
+    meta = {"mel": config.describe(), "features": description,
+            "classifier": "linear discriminant analysis (pooled covariance shrunk towards the identity)",
+            "shrinkage": best, "shrinkage_grid": grid,
+            "cross_validation_grid": {f"{k:g}": summarise(cv[k]) for k in grid}, "data_sha256": data_hash(root),
             "train_ids": [s.id for s in train], "valid_ids": [s.id for s in valid],
             "command": "python -m models.train_style " + shlex.join(argv if argv is not None else sys.argv[1:]),
             "cross_validation": {"kind": "leave one train song out (T_1 and T_9 share one)", **summarise(cv[best]), "per_song": cv[best]},
@@ -189,7 +181,7 @@ def main(argv: list[str] | None = None) -> int:
             "train_seconds": round(time.monotonic() - started, 1)}
     args.out.parent.mkdir(parents=True, exist_ok=True)
     model.save(args.out, meta)
-    print(f"wrote {args.out} (+ .json): l2 {best:g}; cross-validation {summarise(cv[best])}; valid {summarise(valid_rows)}")
+    print(f"wrote {args.out} (+ .json): shrinkage {best:g}; cross-validation {summarise(cv[best])}; valid {summarise(valid_rows)}")
     for row in valid_rows:
         print(f"  valid {row}")
     return 0

@@ -19,7 +19,7 @@ from realtime.groove import demo_groove_wav
 from realtime.mel import MelConfig
 from realtime.osc.schema import STYLES
 from realtime.style import DEFAULT_STYLE_MODEL, StyleGlide, StyleModel, StyleModelError, StyleRecogniser
-from realtime.style.features import StyleFeatures
+from realtime.style.features import BeatAccents, StyleFeatures
 from realtime.style.stream import analysed_frames
 
 FPS = 25
@@ -110,6 +110,21 @@ def test_timbre_is_the_spectral_shape_whatever_the_loudness() -> None:
     np.testing.assert_allclose(quiet, groups, atol=0.05)
     np.testing.assert_allclose(loud, quiet, atol=0.05)
     assert np.abs(bright - quiet).max() > 0.5
+
+
+def test_beat_accents_tell_three_beats_from_four() -> None:
+    """The meter features: a bass accent on every 3rd beat comes back after 3 and 6 beats and not
+    after 2 or 4; one on every 4th after 4 and not after 1 or 3. Beats are the phase's wraps."""
+    def accents(meter: int) -> dict[int, float]:
+        stage = BeatAccents()
+        for frame in range(600):
+            beat, offset = divmod(frame, 10)  # a beat every 10 frames
+            stage.process((1.0 if beat % meter == 0 else 0.2) if offset == 0 else 0.0, offset / 10)
+        return dict(zip(stage.lags, stage.values().tolist()))
+
+    waltz, rumba = accents(3), accents(4)
+    assert waltz[3] > 0.9 and waltz[6] > 0.9 and max(waltz[1], waltz[2], waltz[4]) < 0, waltz
+    assert rumba[4] > 0.9 and max(rumba[1], rumba[3]) < 0, rumba
 
 
 def shipped_copy(tmp_path: Path) -> Path:

@@ -1,4 +1,4 @@
-"""The style recogniser: StyleFeatures -> StyleModel (softmax regression) -> StyleGlide, per video frame.
+"""The style recogniser: StyleFeatures -> StyleModel (linear class scores) -> StyleGlide, per video frame.
 
 `StyleRecogniser.process(mel_frame, beat_state)` returns the blend weights the dance runtime takes
 (float32, in the runtime's style order): an even blend until the classifier is confident, then
@@ -26,7 +26,8 @@ class StyleModelError(RuntimeError):
 
 
 class StyleModel:
-    """Multinomial logistic regression on standardised features, plain numpy (a 32 x 4 product)."""
+    """Linear class scores on standardised features and their softmax, plain numpy (an 80 x 4
+    product; `models/train_style.py` fits them by a linear discriminant analysis)."""
 
     def __init__(self, styles: tuple[str, ...], mean: np.ndarray, scale: np.ndarray, weights: np.ndarray,
                  bias: np.ndarray, meta: dict | None = None) -> None:
