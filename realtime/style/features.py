@@ -118,13 +118,15 @@ class StyleFeatures:
             raise ValueError(f"the style features need a multiple of {TIMBRE_GROUPS} mel bands, "
                              f"not {mel_config.n_mels}")
         # band-group means less the frame's mean, as one product (of the running mean log-mel: the
-        # timbre is linear in it); numpy's .mean() costs more than a sum on arrays this small
-        # (10-20 us a call here), so the flux is a sum times 1/n too
+        # timbre is linear in it); numpy's .mean() costs more than a product on arrays this small
+        # (10-20 us a call here), so the flux and the bass flux are one product too
         n = mel_config.n_mels
         self._timbre_matrix = np.kron(np.eye(TIMBRE_GROUPS), np.full((n // TIMBRE_GROUPS, 1), TIMBRE_GROUPS / n))
         self._timbre_matrix -= 1.0 / n
-        self._per_band = 1.0 / n
-        self._per_bass_band = 1.0 / ACCENT_BANDS
+        self._flux_weights = np.zeros((n, 2))  # the mean rise over all bands, over the bass bands
+        self._flux_weights[:, 0] = 1.0 / n
+        self._flux_weights[:ACCENT_BANDS, 1] = 1.0 / ACCENT_BANDS
+        self._rise = np.zeros(n, np.float32)
         self.accents = BeatAccents()
         # The running means that take each frame with the same weight, as one array updated in
         # place (means <- (1 - alpha) means + alpha sample: the fewest numpy calls a frame, the
@@ -171,13 +173,13 @@ class StyleFeatures:
         self._silent = 0
         previous = self._previous if self._previous is not None else mel_frame
         self._previous = mel_frame
-        rise = np.maximum(mel_frame - previous, 0.0)
-        flux = float(rise.sum()) * self._per_band
+        np.subtract(mel_frame, previous, out=self._rise)
+        np.maximum(self._rise, 0.0, out=self._rise)
+        flux, bass_flux = (self._rise @ self._flux_weights).tolist()
         self.frames += 1
         alpha = max(1.0 / self.frames, self._min_alpha)
         bpm = float(beat_state.bpm) if beat_state is not None else 0.0
-        self.accents.process(float(rise[:ACCENT_BANDS].sum()) * self._per_bass_band,
-                             float(beat_state.phase) if bpm > 0 else None)
+        self.accents.process(bass_flux, float(beat_state.phase) if bpm > 0 else None)
         if bpm > 0:
             turn = 2.0 * math.pi * math.log2(bpm / 120.0)
             sample = (math.cos(turn), math.sin(turn), float(beat_state.confidence))
