@@ -26,13 +26,15 @@ def test_beats_dev_f_measure_beats_raw_aubio() -> None:
     assert len(clips) >= 5
     result = evaluate.evaluate_set(clips, with_aubio=True)
     ours, aubio = result["mean"]["ours"], result["mean"]["aubio"]
-    # measured 0.76 (raw aubio 0.49; 0.84 before the slower tempo prior, which halves the 176 BPM march).
+    # measured 0.78 (raw aubio 0.49; 0.76 before the sound-led tempo prior, 0.84 before the slower prior).
     # Two clips have beat and off-beat equally loud, so their phase is a coin flip that moves the mean by
     # ~0.05 with any change: the threshold allows that, not a regression
-    assert ours["F"] >= 0.70
+    assert ours["F"] >= 0.72
     assert ours["F"] > aubio["F"] + 0.2
-    assert ours["AMLt"] >= 0.8  # measured 0.86
-    assert ours["wrong_level"] <= 3  # measured 2 of 10
+    # measured 0.78 (0.86 before the sound-led prior: the harp clip now spends 16 s at twice its tempo and
+    # the march changes to its right level mid-clip)
+    assert ours["AMLt"] >= 0.72
+    assert ours["wrong_level"] <= 2  # measured 1 of 10
 
 
 @pytest.mark.skipif(not (TANG / "manifest.csv").exists(), reason=f"tang2018 data not found at {TANG}")
@@ -44,7 +46,7 @@ def test_tang2018_valid_songs() -> None:
     assert ours["F"] >= 0.88  # measured 0.94 (raw aubio 0.70)
     assert ours["wrong_level"] == 0
     assert ours["bar_clips"] == 2 and ours["meter_right"] == 2  # two waltzes, found in 3
-    assert ours["downbeat_F"] >= 0.35  # measured 0.51
+    assert ours["downbeat_F"] >= 0.35  # measured 0.55
 
 
 @pytest.mark.skipif(not GTZAN.is_dir(), reason=f"beats-gtzan not found at {GTZAN}")
@@ -53,9 +55,9 @@ def test_beats_gtzan_genres() -> None:
     assert len(clips) == 50
     result = evaluate.evaluate_set(clips, with_aubio=False)
     ours = result["mean"]["ours"]
-    assert ours["F"] >= 0.70  # measured 0.74 (0.72 before the slower tempo prior)
-    assert ours["wrong_level"] <= 20  # measured 17 of 50 (23 before)
-    assert ours["downbeat_F"] >= 0.25  # measured 0.32
+    assert ours["F"] >= 0.75  # measured 0.79 (0.74 before the sound-led tempo prior, 0.72 before the slower one)
+    assert ours["wrong_level"] <= 14  # measured 12 of 50 (17 before, 23 before that)
+    assert ours["downbeat_F"] >= 0.28  # measured 0.34
 
 
 def run_cli(*args: str) -> subprocess.CompletedProcess:
@@ -134,3 +136,33 @@ def test_train_bars_learns_the_bar_of_an_accented_click_track(tmp_path: Path) ->
     downbeats = np.asarray([s.beat_sample / rate for s in states if s.downbeat and 15.0 < s.sample / rate < 29.9])
     assert len(downbeats) >= 6
     assert np.all(np.min(np.abs(downbeats[:, None] - test_bars[None, :]), axis=1) < 0.05)
+
+
+def test_train_tempo_fits_a_prior_that_keeps_the_annotated_level(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    """The training command on a two-clip set (the layout of beats-dev) writes a model the tracker loads,
+    which tracks a click track at its annotated tempo; a bad model is refused with one line."""
+    from test_beats_tracker import bar_track
+
+    from realtime.beats import train_tempo
+    from realtime.beats.tracker import BeatTracker, load_tempo_model
+
+    rate = 22050
+    folder = tmp_path / "data" / "beats-dev"
+    folder.mkdir(parents=True)
+    for bpm in (90.0, 140.0):
+        signal, _ = bar_track(4, bpm, 30.0, rate)
+        sf.write(folder / f"clicks_{bpm:.0f}.flac", signal, rate)
+        np.savetxt(folder / f"clicks_{bpm:.0f}.beats", np.arange(0.0, 30.0, 60.0 / bpm))
+    out = tmp_path / "tempo.json"
+    assert train_tempo.main(["--data", str(tmp_path), "--out", str(out)]) == 0
+    model = load_tempo_model(out)
+    assert model["trained_on"] == {"dev": 2, "gtzan": 0, "tang": 0} and model["rows"] > 40
+    assert model["rows_at_the_right_level"]["dev"] > 0.9
+    test_signal, _ = bar_track(4, 120.0, 30.0, rate)
+    states = BeatTracker(rate, tempo_model=model).process(test_signal, 0)
+    assert abs(np.median([s.bpm for s in states if s.sample > 15 * rate]) - 120.0) < 2.0
+    model["u"] = model["u"][:3]
+    out.write_text(json.dumps(model))
+    assert evaluate.main(["--tempo-model", str(out), "--json", str(tmp_path / "out.json")]) == 2
+    assert capsys.readouterr().err.strip() == (f"error: cannot read tempo model {out}: "
+                                               "tempo model needs 11 weights per term")

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from realtime.beats.tracker import LOW_BANDS, BeatState, BeatTracker, OnsetEnvelope, default_hop
+from realtime.beats.tracker import BAND_GROUPS, BeatState, BeatTracker, OnsetEnvelope, default_hop
 
 LOCKED_AFTER_S = 5.0  # judge beats once the tracker had time to lock (the evaluation skips 5 s too)
 
@@ -176,7 +176,7 @@ def test_onset_flux_is_that_of_aubio_pvoc_frames(sample_rate: int) -> None:
         bands = np.log1p(100.0 * bank(pvoc(samples)))
         rise = np.maximum(bands - previous, 0.0)
         previous = bands
-        expected.append((rise.sum(), rise[:LOW_BANDS].sum()))
+        expected.append([rise[first:last].sum() for first, last in BAND_GROUPS])
     np.testing.assert_allclose(batched, np.asarray(expected), rtol=1e-4, atol=1e-4)
 
 

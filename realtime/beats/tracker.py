@@ -3,17 +3,19 @@
 Stages (each with ``process``/``reset``, usable on a live stream or a file alike):
 
 * ``OnsetEnvelope``  aubio's phase-vocoder magnitudes (numpy's FFT, every hop of a block at once) + mel
-  filterbank, log-compressed spectral flux: one value per hop (and a log chroma, per hop, for the bars).
+  filterbank, log-compressed spectral flux in four band groups per hop (and a log chroma, per hop, for the
+  bars); the envelope weighs the kick's group four times.
 * ``TempoEstimator`` exponentially forgetting autocorrelation of the envelope, read through a comb at
   half-period steps (0.5 ... 4 periods) of each candidate, so a candidate must also be divisible in two:
   this rejects the 3:2 and 4:3 errors that a plain multiples-only comb makes on music with a dense
-  eighth-note grid. Weighted by a wide log-Gaussian tempo prior around 100 BPM (the octave choice), with
-  sub-state interpolation (no BPM bias) and hysteresis against octave flips.
+  eighth-note grid. Weighted by a log-Gaussian tempo prior (the octave choice) whose centre and width
+  follow the sound (where the onsets are, the spectral shape: ``tempo_model.json``), with sub-state
+  interpolation (no BPM bias) and hysteresis against octave flips.
 * ``BarTracker``     meter (3 or 4) and the bar's first beat from a few features of each beat and a small
   logistic model (``bar_model.json``), in decaying per-meter slots.
 * ``BeatTracker``    a beat grid that is predicted ahead of time and fires when the sample clock reaches the
   predicted beat; half a beat after each beat it re-estimates the phase from a comb over the last 16 beats
-  of the envelope (low bands counted twice) and pulls the next beat towards it (a PLL). A different phase
+  of the envelope and pulls the next beat towards it (a PLL). A different phase
   (e.g. the off-beat) must fit 1.3x better to take over. So it keeps time through breaks and fills beats
   the envelope misses. Confidence falls to 0 within about a second of silence and no beats fire then.
 
@@ -33,17 +35,24 @@ import numpy as np
 
 REFERENCE_RATE = 44100
 REFERENCE_HOP = 512  # 11.6 ms analysis hop at 44.1 kHz; scaled with the sample rate
-LOW_BANDS = 6  # mel bands below ~300 Hz
-BAND_GROUPS = ((0, 3), (3, 6), (6, 12), (12, 24))  # mel bands by register, for the bar features
+BAND_GROUPS = ((0, 3), (3, 6), (6, 12), (12, 24))  # mel bands by register (< 130 Hz, < 300 Hz, < 1.3 kHz, above)
 CHROMA_HZ = (80.0, 4000.0)  # FFT bins folded into the 12 pitch classes
-MIN_BPM, MAX_BPM = 50.0, 210.0
+MIN_BPM, MAX_BPM = 50.0, 270.0
 BAR_MODEL = Path(__file__).with_name("bar_model.json")  # the downbeat model's weights
+TEMPO_MODEL = Path(__file__).with_name("tempo_model.json")  # the tempo prior's weights
+SOUND_MEMORY_S = 5.0  # the running mean of the sound that the tempo prior reads
+SOUND_LIMIT = 2.0  # standardised sound features are clipped to +-2: a sound unlike any trained on stays in range
+SOUND_COLUMNS = len(BAND_GROUPS) + 24  # of OnsetEnvelope.features: the band-group flux and the log-mel bands
 TEMPO_STEP = 0.01  # tempo candidates 1 % apart; the peak is interpolated between them
 TEETH = np.arange(1, 9) / 2.0  # comb teeth per tempo candidate: ACF at 0.5, 1, ..., 4 periods
 # The half-period teeth count 0.4: they reward a beat that divides in two (most music) without
 # making a sparse pulse (clicks, a lone kick) lose to its own half tempo.
 _TOOTH_SHARE = np.where(TEETH % 1.0 == 0.0, 1.0, 0.4)
 TOOTH_WEIGHTS = _TOOTH_SHARE / _TOOTH_SHARE.sum()
+# the onset envelope, of tempo and phase alike: the flux per band group weighed so, the kick's (< 130 Hz)
+# four times; it marks the beat rather than the off-beat (before issue 16: everything below 300 Hz twice)
+BEAT_BANDS = (4.0, 1.0, 1.0, 1.0)
+COMB_FLOOR = 1e-3  # added to the comb (a correlation) before its log: no candidate scores -inf
 
 
 @dataclass(frozen=True)
@@ -76,7 +85,7 @@ def analysis_window(hop: int) -> int:
 
 
 class OnsetEnvelope:
-    """Log-mel spectral flux of aubio's phase-vocoder frames; one pair of floats per hop of samples.
+    """Log-mel spectral flux of aubio's phase-vocoder frames, per band group; four floats per hop.
 
     The magnitude spectrum is that of ``aubio.pvoc`` (its "hanningz" window over the last ``window``
     samples; pvoc's half-window shift changes only the phase), computed with numpy for all the hops a
@@ -100,14 +109,10 @@ class OnsetEnvelope:
         chroma[chroma_bins, np.rint(12.0 * np.log2(freqs[chroma_bins] / 440.0)).astype(int) % 12] = 1.0
         mel = np.asarray(bank.get_coeffs(), dtype=np.float64).T
         self._spectra_t = np.ascontiguousarray(compression * np.concatenate([mel, chroma], axis=1))
-        self.low_bands = LOW_BANDS
         groups = len(BAND_GROUPS)
-        # rise @ _sums = (all-band flux, low-band flux, flux per band group)
-        self._sums = np.zeros((n_bands, 2 + groups))
-        self._sums[:, 0] = 1.0
-        self._sums[:LOW_BANDS, 1] = 1.0
+        self._sums = np.zeros((n_bands, groups))  # rise @ _sums = the flux per band group
         for column, (first, last) in enumerate(BAND_GROUPS):
-            self._sums[first:last, 2 + column] = 1.0
+            self._sums[first:last, column] = 1.0
         # the last window - hop samples (frames overlap), then room for a batch of hops
         self._kept = self.window - hop
         self._signal = np.zeros(self._kept + self.BATCH * hop, np.float32)
@@ -121,9 +126,10 @@ class OnsetEnvelope:
         self.features = self._features[:0]
 
     def process(self, hops: np.ndarray) -> np.ndarray:
-        """[n, 2]: (all-band flux, low-band flux) per hop of ``hops`` (float32 [n, hop], n <= BATCH).
+        """[n, 4]: the flux per band group (``BAND_GROUPS``) per hop of ``hops`` (float32 [n, hop],
+        n <= BATCH).
 
-        The low bands (kick, bass) are returned apart because they mark beats rather than off-beats.
+        The groups are returned apart because the lowest (kick, bass) marks beats rather than off-beats.
         Afterwards ``features`` holds [n, 4 + 24 + 12] for the same hops: the flux per band group, the
         log-mel bands and the log chroma (valid until the next call).
         """
@@ -136,27 +142,54 @@ class OnsetEnvelope:
         np.log1p(magnitude @ self._spectra_t, out=spectra[1:n + 1])
         bands = self._n_bands
         rise = np.maximum(spectra[1:n + 1, :bands] - spectra[:n, :bands], 0.0)
-        sums = rise @ self._sums
+        flux = rise @ self._sums
         groups = len(BAND_GROUPS)
         features = self._features[:n]
-        features[:, :groups] = sums[:, 2:]
+        features[:, :groups] = flux
         features[:, groups:] = spectra[1:n + 1]
         self.features = features
         spectra[0] = spectra[n]
-        return sums[:, :2]
+        return flux
 
     def reset(self) -> None:
         self._signal[:] = 0.0
         self._spectra[0] = 0.0
 
 
+def sound_features(mean: np.ndarray) -> np.ndarray:
+    """What the tempo prior reads of the sound, from the running mean of ``OnsetEnvelope.features``:
+    the share of the onset flux in each band group (4) and the mean-removed log-mel spectrum in 6 bands.
+
+    Both are level-free, so the prior does not move with the gain.
+    """
+    groups = len(BAND_GROUPS)
+    flux = mean[..., :groups]
+    share = flux / np.maximum(flux.sum(axis=-1, keepdims=True), 1e-9)
+    mel = mean[..., groups:groups + 24]
+    shape = (mel - mel.mean(axis=-1, keepdims=True)).reshape(*mel.shape[:-1], 6, 4).mean(axis=-1)
+    return np.concatenate([share, shape], axis=-1)
+
+
+def load_tempo_model(path: Path = TEMPO_MODEL) -> dict:
+    """The tempo prior's weights (written by ``python -m realtime.beats.train_tempo``)."""
+    return json.loads(path.read_text())
+
+
 class TempoEstimator:
-    """Beat period (in hops) from an exponentially forgetting autocorrelation of the onset envelope."""
+    """Beat period (in hops) from an exponentially forgetting autocorrelation of the onset envelope.
+
+    The metrical level is a prior over log tempo, ``(a + w.z) u + (b + v.z) u^2`` with u = log2(bpm / 100)
+    and z the standardised ``sound_features`` of the last few seconds, added to the log comb score: a
+    log-Gaussian whose centre and width follow the sound (blues or reggae at 170 BPM and country at 60
+    sound different). Fitted by ``python -m realtime.beats.train_tempo`` (a softmax over the tempo
+    candidates, the annotated tempo the target); ``model=None`` loads ``tempo_model.json``.
+    """
 
     PENDING = 64  # envelope values buffered before the autocorrelation takes them in one product
+    N_SOUND = 10  # sound_features per hop
 
-    def __init__(self, frame_rate: float, memory_s: float = 4.0, prior_bpm: float = 100.0,
-                 prior_octaves: float = 1.0, switch_margin: float = 1.6) -> None:
+    def __init__(self, frame_rate: float, memory_s: float = 4.0, switch_margin: float = 1.4,
+                 model: dict | None = None) -> None:
         self.frame_rate = frame_rate
         self._decay = float(np.exp(-1.0 / (memory_s * frame_rate)))
         self._mean_decay = float(np.exp(-1.0 / frame_rate))  # 1 s running mean, removed before the ACF
@@ -175,7 +208,20 @@ class TempoEstimator:
             [(1.0 - upper_weight) * TOOTH_WEIGHTS, upper_weight * TOOTH_WEIGHTS], axis=1)
         whole = (TEETH % 1.0 == 0.0) / np.count_nonzero(TEETH % 1.0 == 0.0)  # mean over 1..4 periods
         self._beat_weights = np.concatenate([(1.0 - upper_weight) * whole, upper_weight * whole], axis=1)
-        self._prior = np.exp(-0.5 * (np.log2(self.bpms / prior_bpm) / prior_octaves) ** 2)
+        model = load_tempo_model() if model is None else model
+        self._linear = np.asarray(model["u"], dtype=np.float64)  # [a, w...]
+        self._square = np.asarray(model["u2"], dtype=np.float64)  # [b, v...]
+        if self._linear.size != self.N_SOUND + 1 or self._square.size != self.N_SOUND + 1:
+            raise ValueError(f"tempo model needs {self.N_SOUND + 1} weights per term")
+        self._sound_mean = np.asarray(model["mean"], dtype=np.float64)
+        self._sound_scale = np.asarray(model["scale"], dtype=np.float64)
+        self._log_tempo = np.log2(self.bpms / 100.0)
+        self._sound_decay = float(np.exp(-1.0 / (SOUND_MEMORY_S * frame_rate)))
+        self._sound_powers = self._sound_decay ** np.arange(OnsetEnvelope.BATCH + 1)
+        steps = np.arange(OnsetEnvelope.BATCH)
+        lags = steps[:, None] - steps[None, :]
+        self._sound_steps = np.tril((1.0 - self._sound_decay) * self._sound_decay ** np.maximum(lags, 0))
+        self._plain_prior = self._linear[0] * self._log_tempo + self._square[0] * self._log_tempo ** 2
         size = self.max_lag + 1
         # the centred envelope, oldest first: the last size - 1 values taken in, then those pending;
         # row j of ``_windows`` is pending value j with the size - 1 values before it
@@ -189,6 +235,29 @@ class TempoEstimator:
         young = np.maximum(np.arange(-size, self._settled + 1), frame_rate)
         self._young_weights = 1.0 - self._decay ** young
         self.reset()
+
+    def hear(self, features: np.ndarray) -> None:
+        """Take a batch of ``OnsetEnvelope.features`` [n, 40], the hops about to be pushed, into the running
+        mean of the sound; each ``update`` reads the mean as of its newest pushed hop (so the block size
+        does not matter)."""
+        n = features.shape[0]
+        if not n:
+            return
+        rows = features[:, :SOUND_COLUMNS]
+        last = rows[0] if self._sound_rows is None else self._sound_rows[-1]
+        # mean after hop j of the batch: decay^(j+1) last + (1 - decay) sum_i<=j decay^(j-i) row_i
+        self._sound_rows = self._sound_powers[1:n + 1, None] * last + self._sound_steps[:n, :n] @ rows
+        self._sound_from = self._pushed
+
+    def _prior(self) -> np.ndarray:
+        """The log tempo prior for the sound as of the newest pushed hop."""
+        if self._sound_rows is None:
+            return self._plain_prior
+        newest = min(max(self._pushed - self._sound_from - 1, 0), len(self._sound_rows) - 1)
+        self.sound = sound_features(self._sound_rows[newest])
+        z = np.concatenate([[1.0], np.clip((self.sound - self._sound_mean) / self._sound_scale,
+                                           -SOUND_LIMIT, SOUND_LIMIT)])
+        return float(self._linear @ z) * self._log_tempo + float(self._square @ z) * self._log_tempo ** 2
 
     def push(self, value: float) -> None:
         """Add one envelope value (taken into the autocorrelation at the next ``update``)."""
@@ -223,14 +292,18 @@ class TempoEstimator:
         if self._pushed < self._settled:
             acf = acf / self._young_weights[self._pushed + 1:self._pushed + acf.size + 1][::-1]
         comb = np.einsum("ij,ij->i", np.maximum(acf, 0.0)[self._tooth_lags], self._tooth_weights)
-        score = comb * self._prior
+        zero_lag = acf[0].item()
+        # the log of the comb over the envelope's power (a correlation), so the prior's weight does not
+        # depend on the loudness
+        self.log_comb = np.log(comb / zero_lag + COMB_FLOOR) if zero_lag > 0.0 else np.zeros(comb.size)
+        score = self.log_comb + self._prior()
         best = int(score.argmax())
         if self._state is not None:
             lo = max(self._state - self._hold, 0)
             local = lo + int(score[lo:self._state + self._hold + 1].argmax())
             # no hysteresis while the autocorrelation is still filling up: early choices are provisional
             margin = 1.0 + (self._switch_margin - 1.0) * min(1.0, self._pushed / self.max_lag)
-            if score[best] < margin * score[local]:
+            if score[best] < math.log(margin) + score[local]:
                 best = local
         self._state = best
         offset = 0.0
@@ -243,7 +316,6 @@ class TempoEstimator:
         self.period = 60.0 * self.frame_rate / bpm
         # strength: how periodic the envelope is at the chosen beat, mean correlation at 1..4 periods
         periodicity = float(acf[self._tooth_lags[best]] @ self._beat_weights[best])
-        zero_lag = acf[0].item()
         self.strength = min(max(periodicity / zero_lag, 0.0), 1.0) if zero_lag > 0.0 else 0.0
         return self.period
 
@@ -254,6 +326,10 @@ class TempoEstimator:
         self._pushed = 0
         self._mean = 0.0
         self._state: int | None = None
+        self._sound_rows: np.ndarray | None = None  # running mean of the SOUND_COLUMNS after each hop heard
+        self._sound_from = 0  # hops pushed before the first of those
+        self.sound: np.ndarray | None = None  # the sound_features the last update's prior read
+        self.log_comb = np.zeros(self.bpms.size)  # the last log comb score per candidate (train_tempo reads it)
         self.period = 60.0 * self.frame_rate / 120.0
         self.strength = 0.0
 
@@ -354,8 +430,10 @@ class BeatTracker:
     def __init__(self, sample_rate: int, hop: int | None = None, *, latency_hops: float = 1.0,
                  pll_gain: float = 0.9, lock_after_s: float = 1.0, silence_db: float = -65.0,
                  beats_in_phase_comb: int = 16, tempo_every: int = 4,
-                 low_weight: float = 1.0, tempo_low_weight: float = 1.0, phase_decay: float = 0.93,
-                 phase_margin: float = 1.3, bar_model: dict | None = None) -> None:
+                 band_weights: tuple[float, ...] = BEAT_BANDS,
+                 phase_decay: float = 0.93,
+                 phase_margin: float = 1.3, bar_model: dict | None = None,
+                 tempo_model: dict | None = None) -> None:
         if sample_rate <= 0:
             raise ValueError(f"sample rate must be positive, got {sample_rate}")
         self.sample_rate = int(sample_rate)
@@ -370,11 +448,10 @@ class BeatTracker:
         self._comb_steps = np.arange(beats_in_phase_comb)
         self._comb_weights = phase_decay ** self._comb_steps
         self._tempo_every = tempo_every
-        self._low_weight = low_weight
-        self._tempo_low_weight = tempo_low_weight
+        self._band_weights = np.asarray(band_weights, dtype=np.float64)  # the onset envelope per band group
         self._phase_margin = phase_margin
         self.onsets = OnsetEnvelope(self.sample_rate, self.hop)
-        self.tempo = TempoEstimator(self.frame_rate)
+        self.tempo = TempoEstimator(self.frame_rate, model=tempo_model)
         self.bars = BarTracker(bar_model)
         # ring of the beat envelope; longer than the phase comb reaches back (beats x slowest period)
         reach = beats_in_phase_comb * 60.0 / MIN_BPM + 1.0
@@ -449,17 +526,18 @@ class BeatTracker:
                 hops[broken] = 0.0
                 for i in broken:
                     powers[i] = 0.0
-            fluxes = self.onsets.process(hops).tolist()
+            envelope = (self.onsets.process(hops) @ self._band_weights).tolist()
             self._keep_features(self.onsets.features)
-            for power, (flux, low_flux) in zip(powers, fluxes):
-                states.append(self._step(power / hop, flux, low_flux))
+            self.tempo.hear(self.onsets.features)
+            for power, value in zip(powers, envelope):
+                states.append(self._step(power / hop, value))
         self._pending[:rest.size] = rest
         self._filled = rest.size
         return states
 
-    def _step(self, power: float, flux: float, low_flux: float) -> BeatState:
-        """One hop of the beat grid from its mean power and onset flux (Python scalars: numpy's
-        per-call cost on scalars would be most of a hop's)."""
+    def _step(self, power: float, value: float) -> BeatState:
+        """One hop of the beat grid from its mean power and onset envelope value (Python scalars:
+        numpy's per-call cost on scalars would be most of a hop's)."""
         self._clock += self.hop
         now = self._clock
         self._power = self._power_decay * self._power + (1.0 - self._power_decay) * power
@@ -468,8 +546,8 @@ class BeatTracker:
             self._active_hops += 1
         else:
             self._silent_hops += 1
-        self._store_envelope(flux + self._low_weight * low_flux)
-        self.tempo.push(flux + self._tempo_low_weight * low_flux)
+        self._store_envelope(value)
+        self.tempo.push(value)
         if self._frames % self._tempo_every == 0:
             self.tempo.update()
         period = self.tempo.period * self.hop  # samples
