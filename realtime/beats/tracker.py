@@ -156,18 +156,20 @@ class OnsetEnvelope:
         self._spectra[0] = 0.0
 
 
-def sound_features(mean: np.ndarray) -> np.ndarray:
-    """What the tempo prior reads of the sound, from the running mean of ``OnsetEnvelope.features``:
-    the share of the onset flux in each band group (4) and the mean-removed log-mel spectrum in 6 bands.
-
-    Both are level-free, so the prior does not move with the gain.
+def sound_map() -> np.ndarray:
+    """[SOUND_COLUMNS, 10]: the running mean of ``OnsetEnvelope.features``' first columns times this is
+    what the tempo prior reads of the sound: the onset flux per band group (4; ``TempoEstimator`` makes
+    it a share of the whole) and the mean-removed log-mel spectrum in 6 bands of 4 (level-free, so the
+    prior does not move with the gain).
     """
     groups = len(BAND_GROUPS)
-    flux = mean[..., :groups]
-    share = flux / np.maximum(flux.sum(axis=-1, keepdims=True), 1e-9)
-    mel = mean[..., groups:groups + 24]
-    shape = (mel - mel.mean(axis=-1, keepdims=True)).reshape(*mel.shape[:-1], 6, 4).mean(axis=-1)
-    return np.concatenate([share, shape], axis=-1)
+    mapping = np.zeros((SOUND_COLUMNS, groups + 6))
+    mapping[np.arange(groups), np.arange(groups)] = 1.0
+    mel = SOUND_COLUMNS - groups
+    mapping[groups:, groups:] = -1.0 / mel
+    for band in range(6):
+        mapping[groups + 4 * band:groups + 4 * band + 4, groups + band] += 0.25
+    return mapping
 
 
 def load_tempo_model(path: Path = TEMPO_MODEL) -> dict:
@@ -179,14 +181,14 @@ class TempoEstimator:
     """Beat period (in hops) from an exponentially forgetting autocorrelation of the onset envelope.
 
     The metrical level is a prior over log tempo, ``(a + w.z) u + (b + v.z) u^2`` with u = log2(bpm / 100)
-    and z the standardised ``sound_features`` of the last few seconds, added to the log comb score: a
+    and z the standardised features of the last few seconds' sound (``sound_map``), added to the log comb: a
     log-Gaussian whose centre and width follow the sound (blues or reggae at 170 BPM and country at 60
     sound different). Fitted by ``python -m realtime.beats.train_tempo`` (a softmax over the tempo
     candidates, the annotated tempo the target); ``model=None`` loads ``tempo_model.json``.
     """
 
     PENDING = 64  # envelope values buffered before the autocorrelation takes them in one product
-    N_SOUND = 10  # sound_features per hop
+    N_SOUND = 10  # features of the sound (sound_map's columns)
 
     def __init__(self, frame_rate: float, memory_s: float = 4.0, switch_margin: float = 1.4,
                  model: dict | None = None) -> None:
@@ -221,7 +223,10 @@ class TempoEstimator:
         steps = np.arange(OnsetEnvelope.BATCH)
         lags = steps[:, None] - steps[None, :]
         self._sound_steps = np.tril((1.0 - self._sound_decay) * self._sound_decay ** np.maximum(lags, 0))
-        self._plain_prior = self._linear[0] * self._log_tempo + self._square[0] * self._log_tempo ** 2
+        self._sound_map = sound_map()
+        self._prior_weights = np.stack([self._linear, self._square])  # prior = (weights @ [1, z]) @ basis
+        self._prior_basis = np.stack([self._log_tempo, self._log_tempo ** 2])
+        self._plain_prior = self._prior_weights[:, 0] @ self._prior_basis
         size = self.max_lag + 1
         # the centred envelope, oldest first: the last size - 1 values taken in, then those pending;
         # row j of ``_windows`` is pending value j with the size - 1 values before it
@@ -254,10 +259,12 @@ class TempoEstimator:
         if self._sound_rows is None:
             return self._plain_prior
         newest = min(max(self._pushed - self._sound_from - 1, 0), len(self._sound_rows) - 1)
-        self.sound = sound_features(self._sound_rows[newest])
-        z = np.concatenate([[1.0], np.clip((self.sound - self._sound_mean) / self._sound_scale,
-                                           -SOUND_LIMIT, SOUND_LIMIT)])
-        return float(self._linear @ z) * self._log_tempo + float(self._square @ z) * self._log_tempo ** 2
+        sound = self._sound_rows[newest] @ self._sound_map
+        sound[:len(BAND_GROUPS)] /= max(float(sound[:len(BAND_GROUPS)].sum()), 1e-9)  # the onset shares
+        self.sound = sound
+        z = (sound - self._sound_mean) / self._sound_scale
+        np.minimum(np.maximum(z, -SOUND_LIMIT, out=z), SOUND_LIMIT, out=z)
+        return (self._prior_weights[:, 1:] @ z + self._prior_weights[:, 0]) @ self._prior_basis
 
     def push(self, value: float) -> None:
         """Add one envelope value (taken into the autocorrelation at the next ``update``)."""
@@ -328,7 +335,7 @@ class TempoEstimator:
         self._state: int | None = None
         self._sound_rows: np.ndarray | None = None  # running mean of the SOUND_COLUMNS after each hop heard
         self._sound_from = 0  # hops pushed before the first of those
-        self.sound: np.ndarray | None = None  # the sound_features the last update's prior read
+        self.sound: np.ndarray | None = None  # the sound features the last update's prior read (unscaled)
         self.log_comb = np.zeros(self.bpms.size)  # the last log comb score per candidate (train_tempo reads it)
         self.period = 60.0 * self.frame_rate / 120.0
         self.strength = 0.0

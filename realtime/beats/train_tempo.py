@@ -4,8 +4,9 @@
 
 Every clip of beats-dev, beats-gtzan and tang2018 train + valid is streamed through the live tracker,
 block by block. Every 16th tempo update (0.74 s) from 2 s on, the tempo stage's log comb score per
-tempo candidate and the ``sound_features`` of its running mean are kept, with the annotated local tempo
-(the median beat interval within 4 s either side): the candidates within 4 % of it are the target. The
+tempo candidate and the features of its running mean of the sound (``sound_map``) are kept, with the
+annotated local tempo (the median beat interval within 4 s either side): the candidates within 4 % of it
+are the target. The
 model is a softmax over the candidates of ``c * log comb + (a + w.z) u + (b + v.z) u^2`` (u = log2(bpm /
 100), z the standardised sound features, clipped to +-2), fitted by L-BFGS with an L2 penalty on w and v, each clip
 weighing the same; the prior is written divided by c (so the comb keeps weight 1) as JSON (default
