@@ -19,7 +19,7 @@ from realtime.groove import demo_groove_wav
 from realtime.mel import MelConfig
 from realtime.osc.schema import STYLES
 from realtime.style import DEFAULT_STYLE_MODEL, StyleGlide, StyleModel, StyleModelError, StyleRecogniser
-from realtime.style.features import BeatAccents, StyleFeatures
+from realtime.style.features import StyleFeatures
 from realtime.style.stream import analysed_frames
 
 FPS = 25
@@ -112,21 +112,6 @@ def test_timbre_is_the_spectral_shape_whatever_the_loudness() -> None:
     assert np.abs(bright - quiet).max() > 0.5
 
 
-def test_beat_accents_tell_three_beats_from_four() -> None:
-    """The meter features: a bass accent on every 3rd beat comes back after 3 and 6 beats and not
-    after 2 or 4; one on every 4th after 4 and not after 1 or 3. Beats are the phase's wraps."""
-    def accents(meter: int) -> dict[int, float]:
-        stage = BeatAccents()
-        for frame in range(600):
-            beat, offset = divmod(frame, 10)  # a beat every 10 frames
-            stage.process((1.0 if beat % meter == 0 else 0.2) if offset == 0 else 0.0, offset / 10)
-        return dict(zip(stage.lags, stage.values().tolist()))
-
-    waltz, rumba = accents(3), accents(4)
-    assert waltz[3] > 0.9 and waltz[6] > 0.9 and max(waltz[1], waltz[2], waltz[4]) < 0, waltz
-    assert rumba[4] > 0.9 and max(rumba[1], rumba[3]) < 0, rumba
-
-
 def shipped_copy(tmp_path: Path) -> Path:
     path = tmp_path / "style.npz"
     shutil.copy(DEFAULT_STYLE_MODEL, path)
@@ -213,9 +198,8 @@ def test_given_style_overrides_and_none_means_auto(groove_file: Path) -> None:
 
 def test_valid_songs_decided_within_10_s() -> None:
     """The held-out valid songs, streamed as live: each decided (a style, not the blend) within
-    10 s of music. Right 15 s in: 1 of the 5 (the goal is 5; docs/style.md: C_6 is heard as a
-    rumba and T_2 as a waltz until 25-30 s, R_9 as a waltz and W_10 as a rumba throughout);
-    30 s in: 3 of the 5."""
+    10 s of music. Right 15 s in: 2 of the 5, C_6 and W_24 (the goal is 5; docs/style.md: T_2 is
+    heard as a waltz until 21 s, W_10 as a rumba until 32 s, R_9 as a waltz); 30 s in: 3 of the 5."""
     root = shared_path("data", "tang2018")
     with open(root / "manifest.csv", newline="") as handle:
         rows = [row for row in csv.DictReader(handle) if row["split"] == "valid"]
@@ -230,4 +214,4 @@ def test_valid_songs_decided_within_10_s() -> None:
                 if k == 15 * FPS:
                     at_15.append(recogniser.style == row["style"])
         at_30.append(recogniser.style == row["style"])
-    assert len(rows) == 5 and sum(at_15) >= 1 and sum(at_30) >= 3, (at_15, at_30)
+    assert len(rows) == 5 and sum(at_15) >= 2 and sum(at_30) >= 3, (at_15, at_30)

@@ -14,15 +14,13 @@ From the engine's own log-mel frames (`realtime.mel.StreamingMel`) and the beat 
 * tempo: log2(BPM / 120) folded onto one octave (cos, sin: a tracker that hears 87 or 174 BPM
   says the same) and the tracker's confidence, each a running mean. The unfolded tempo was
   left out: the tracker's octave errors in a song's first seconds (a tango heard at half tempo)
-  made it pull towards the wrong style;
-* meter (`BeatAccents`): the bass onset at each of the tracker's beats, and how it comes back 1 ...
-  6 beats on (a waltz's "oom" on beat 1 comes back after 3, a rumba's after 2 and 4; a rumba and a
-  waltz share their tempos, 80-95 BPM).
+  made it pull towards the wrong style.
 
 The spread of the spectral shape, the flux per band group, the flux per quarter of the beat, the
-unfolded tempo and the beat tracker's meter (how often `BeatState.meter` says 3/4; in a song's first
-15 s it says so for rumbas as often as for waltzes) were tried and left out: none raised the
-leave-one-song-out cross-validation (docs/style.md). Running means weigh every frame equally for the first `memory_s` of music (so the
+unfolded tempo, the beat tracker's meter (how often `BeatState.meter` says 3/4; in a song's first
+15 s it says so for rumbas as often as for waltzes) and a meter of our own (the bass onset at each
+tracker beat, its autocorrelation at 1-6 beats) were tried and left out: none raised the
+leave-one-song-out cross-validation on the tracker shipped (docs/style.md). Running means weigh every frame equally for the first `memory_s` of music (so the
 first seconds already give a usable vector), then forget with that time constant (a new song in a
 live set takes over). Silent frames are skipped; `silence_reset_s` of silence starts the summary
 afresh. The same object makes the training features (`models/train_style.py`) and the live ones.
@@ -42,58 +40,6 @@ FIXED_LAGS_S = tuple(np.geomspace(0.2, 4.0, 16).round(3).tolist())
 MAX_LAG_S = 8.0
 SHORT_LAGS_S = 1.6  # every frame lag up to this
 TIMBRE_GROUPS = 8
-ACCENT_LAGS = (1, 2, 3, 4, 6)  # beats
-ACCENT_BANDS = 12  # the lowest mel bands (to about 450 Hz of 80 to 8 kHz): the bass
-ACCENT_MEMORY_BEATS = 30.0
-
-
-class BeatAccents:
-    """The meter, from the bass: a running autocorrelation of the beats' accents at 1 ... 6 beats.
-
-    A beat is where the tracker's phase wraps from one frame to the next; its accent is the
-    largest bass onset flux in the frames around it (the one before, its own, the one after: the
-    tracker's beats land within a frame of the onset), taken one frame late. The first
-    `memory_beats` beats weigh the same, then it forgets with that many beats' time constant.
-    """
-
-    def __init__(self, lags: tuple[int, ...] = ACCENT_LAGS, memory_beats: float = ACCENT_MEMORY_BEATS) -> None:
-        self.lags = tuple(lags)
-        self._min_alpha = 1.0 / memory_beats
-        self._lag_index = np.asarray(self.lags)
-        self.reset()
-
-    def reset(self) -> None:
-        self.beats = 0
-        self._mean = 0.0
-        self._past = np.zeros(max(self.lags) + 1)  # centred accents, newest first
-        self._acf = np.zeros(max(self.lags) + 1)
-        self._recent = [0.0, 0.0, 0.0]  # the bass flux of the last three frames
-        self._due = False  # a beat fell in the previous frame
-        self._phase: float | None = None
-
-    def process(self, bass_flux: float, phase: float | None) -> None:
-        """One non-silent frame: its bass onset flux and the tracker's phase (None: no tempo yet)."""
-        self._recent = [self._recent[1], self._recent[2], bass_flux]
-        if self._due:
-            self._due = False
-            self._beat(max(self._recent))
-        if phase is not None and self._phase is not None and phase < self._phase - 0.5:
-            self._due = True
-        self._phase = phase
-
-    def _beat(self, accent: float) -> None:
-        self.beats += 1
-        alpha = max(1.0 / self.beats, self._min_alpha)
-        self._mean += alpha * (accent - self._mean)
-        self._past[1:] = self._past[:-1]
-        self._past[0] = accent - self._mean
-        self._acf += alpha * (self._past[0] * self._past - self._acf)
-
-    def values(self) -> np.ndarray:
-        """The autocorrelation at `lags` over its value at 0 (zeros before two beats' accents)."""
-        if self._acf[0] <= 0:
-            return np.zeros(len(self.lags))
-        return self._acf[self._lag_index] / self._acf[0]
 
 
 class StyleFeatures:
@@ -118,16 +64,12 @@ class StyleFeatures:
             raise ValueError(f"the style features need a multiple of {TIMBRE_GROUPS} mel bands, "
                              f"not {mel_config.n_mels}")
         # band-group means less the frame's mean, as one product (of the running mean log-mel: the
-        # timbre is linear in it); numpy's .mean() costs more than a product on arrays this small
-        # (10-20 us a call here), so the flux and the bass flux are one product too
+        # timbre is linear in it); numpy's .mean() costs more than a sum on arrays this small
+        # (10-20 us a call here), so the flux is a sum times 1/n too
         n = mel_config.n_mels
         self._timbre_matrix = np.kron(np.eye(TIMBRE_GROUPS), np.full((n // TIMBRE_GROUPS, 1), TIMBRE_GROUPS / n))
         self._timbre_matrix -= 1.0 / n
-        self._flux_weights = np.zeros((n, 2))  # the mean rise over all bands, over the bass bands
-        self._flux_weights[:, 0] = 1.0 / n
-        self._flux_weights[:ACCENT_BANDS, 1] = 1.0 / ACCENT_BANDS
-        self._rise = np.zeros(n, np.float32)
-        self.accents = BeatAccents()
+        self._per_band = 1.0 / n
         # The running means that take each frame with the same weight, as one array updated in
         # place (means <- (1 - alpha) means + alpha sample: the fewest numpy calls a frame, the
         # same each frame): the flux autocorrelation at lags 0 ... max_lag, the log-mel per band.
@@ -139,8 +81,7 @@ class StyleFeatures:
                       + [f"acf_{m:g}_beats" for m in BEAT_MULTIPLES]
                       + ["tempo_octave_cos", "tempo_octave_sin", "tempo_confidence"]
                       + [f"acf_{k}_frames" for k in range(1, self._short + 1)]
-                      + [f"timbre_{g}" for g in range(TIMBRE_GROUPS)]
-                      + [f"accent_{lag}_beats" for lag in ACCENT_LAGS])
+                      + [f"timbre_{g}" for g in range(TIMBRE_GROUPS)])
         self.reset()
 
     @property
@@ -157,7 +98,6 @@ class StyleFeatures:
         self._means[:] = 0.0
         self._ring[:] = 0.0
         self._at = 0
-        self.accents.reset()
 
     def process(self, mel_frame: np.ndarray, beat_state: BeatState | None) -> np.ndarray | None:
         """Take one frame: log-mel [n_mels] and the tracker's newest state (None before its first).
@@ -173,13 +113,10 @@ class StyleFeatures:
         self._silent = 0
         previous = self._previous if self._previous is not None else mel_frame
         self._previous = mel_frame
-        np.subtract(mel_frame, previous, out=self._rise)
-        np.maximum(self._rise, 0.0, out=self._rise)
-        flux, bass_flux = (self._rise @ self._flux_weights).tolist()
+        flux = float(np.maximum(mel_frame - previous, 0.0).sum()) * self._per_band
         self.frames += 1
         alpha = max(1.0 / self.frames, self._min_alpha)
         bpm = float(beat_state.bpm) if beat_state is not None else 0.0
-        self.accents.process(bass_flux, float(beat_state.phase) if bpm > 0 else None)
         if bpm > 0:
             turn = 2.0 * math.pi * math.log2(bpm / 120.0)
             sample = (math.cos(turn), math.sin(turn), float(beat_state.confidence))
@@ -219,17 +156,13 @@ class StyleFeatures:
             out[tempo:tempo + short] /= zero
             out[tempo + reach:tempo + short] = 0.0  # lag k sits at tempo + k - 1
         out[fixed + beats:tempo] = self._tempo
-        timbre = tempo + short + TIMBRE_GROUPS
-        out[tempo + short:timbre] = self._mel_mean @ self._timbre_matrix
-        out[timbre:] = self.accents.values()
+        out[tempo + short:] = self._mel_mean @ self._timbre_matrix
         return out
 
     def describe(self) -> dict:
         """The parameters a trained style model must match."""
         return {"beat_multiples": list(BEAT_MULTIPLES), "fixed_lags_s": list(FIXED_LAGS_S),
                 "max_lag_s": MAX_LAG_S, "short_lags_s": SHORT_LAGS_S, "timbre_groups": TIMBRE_GROUPS,
-                "accent_lags": list(ACCENT_LAGS), "accent_bands": ACCENT_BANDS,
-                "accent_memory_beats": ACCENT_MEMORY_BEATS,
                 "memory_s": 1.0 / (self._min_alpha * self.fps),
                 "silence_level": self._silence_level, "silence_reset_s": self._silence_frames / self.fps,
                 "every_frames": self._every, "min_frames": self._min_frames, "names": self.names}
