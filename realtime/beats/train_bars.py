@@ -5,7 +5,8 @@
 Every clip with annotated downbeats (beats-dev, beats-gtzan, tang2018 train and valid) is streamed through
 the live tracker, block by block. At each beat the bar tracker scores, its inputs (the normalised features
 of the beat and of its two neighbours) are kept with a label: is this beat within 70 ms of an annotated
-downbeat. An L2-regularised logistic regression over all of them (Newton steps, numpy) is the model,
+downbeat. Only the beats within 70 ms of an annotated beat are kept (an off-beat or a beat of a wrong
+tempo level is no example of either). An L2-regularised logistic regression over all of them (Newton steps, numpy) is the model,
 written as JSON (default ``realtime/beats/bar_model.json``, which the tracker loads). ``--hold-out SET``
 leaves one set out, so that ``python -m realtime.beats.evaluate --bar-model PATH`` can score it unseen.
 The beat grid does not depend on the model, so one pass gives the training rows.
@@ -55,11 +56,15 @@ def training_rows(clip: Clip) -> tuple[np.ndarray, np.ndarray]:
         rows.extend(tracker.bars.rows)  # (the bar tracker is reset on a fresh lock: collect as we go)
         tracker.bars.rows.clear()
     downbeats = np.loadtxt(clip.downbeats, ndmin=1)
+    beats = np.loadtxt(clip.beats, ndmin=1)
     if not rows:
         return np.zeros((0, BarTracker.N_FEATURES * BarTracker.CONTEXT)), np.zeros(0)
     times = np.asarray([at for at, _ in rows]) / rate
+    # only the beats the tracker got right teach the bar: an off-beat is neither beat 1 nor another beat
+    on_beat = np.min(np.abs(times[:, None] - beats[None, :]), axis=1) <= TOLERANCE_S
     labels = np.min(np.abs(times[:, None] - downbeats[None, :]), axis=1) <= TOLERANCE_S
-    return np.stack([inputs for _, inputs in rows]), labels.astype(np.float64)
+    inputs = np.stack([inputs for _, inputs in rows])
+    return inputs[on_beat], labels[on_beat].astype(np.float64)
 
 
 def fit_logistic(inputs: np.ndarray, labels: np.ndarray, l2: float = 1.0, steps: int = 30) -> tuple[np.ndarray, float]:
