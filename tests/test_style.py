@@ -199,7 +199,8 @@ def test_given_style_overrides_and_none_means_auto(groove_file: Path) -> None:
 def test_valid_songs_decided_within_10_s() -> None:
     """The held-out valid songs, streamed as live: each decided (a style, not the blend) within
     10 s of music. Right 15 s in: 2 of the 5, C_6 and W_24 (the goal is 5; docs/style.md: T_2 is
-    heard as a waltz until 21 s, W_10 as a rumba until 32 s, R_9 as a waltz); 30 s in: 3 of the 5."""
+    heard as a waltz until 22 s, W_10 as a rumba until 30 s, R_9 as a waltz until 84 s); 30 s in:
+    3 of the 5."""
     root = shared_path("data", "tang2018")
     with open(root / "manifest.csv", newline="") as handle:
         rows = [row for row in csv.DictReader(handle) if row["split"] == "valid"]
