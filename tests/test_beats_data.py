@@ -161,6 +161,9 @@ def test_train_tempo_fits_a_prior_that_keeps_the_annotated_level(tmp_path: Path,
     test_signal, _ = bar_track(4, 120.0, 30.0, rate)
     states = BeatTracker(rate, tempo_model=model).process(test_signal, 0)
     assert abs(np.median([s.bpm for s in states if s.sample > 15 * rate]) - 120.0) < 2.0
+    capsys.readouterr()
+    assert train_tempo.main(["--data", str(tmp_path), "--cross-validate", "2"]) == 0  # each clip scored unseen
+    assert capsys.readouterr().out.startswith("beats-dev: F ")
     model["u"] = model["u"][:3]
     out.write_text(json.dumps(model))
     assert evaluate.main(["--tempo-model", str(out), "--json", str(tmp_path / "out.json")]) == 2

@@ -1,6 +1,7 @@
 """Fit the tempo prior of ``TempoEstimator`` (the metrical level) on the shared annotated sets.
 
-``python -m realtime.beats.train_tempo [--data DIR] [--hold-out dev|gtzan|tang] [--out PATH] [--l2 L2]``
+``python -m realtime.beats.train_tempo [--data DIR] [--hold-out dev|gtzan|tang] [--out PATH] [--l2 L2]
+[--cross-validate FOLDS]``
 
 Every clip of beats-dev, beats-gtzan and tang2018 train + valid is streamed through the live tracker,
 block by block. Every 16th tempo update (0.74 s) from 2 s on, the tempo stage's log comb score per
@@ -11,13 +12,15 @@ model is a softmax over the candidates of ``c * log comb + (a + w.z) u + (b + v.
 100), z the standardised sound features, clipped to +-2), fitted by L-BFGS with an L2 penalty on w and v, each clip
 weighing the same; the prior is written divided by c (so the comb keeps weight 1) as JSON (default
 ``realtime/beats/tempo_model.json``). ``--hold-out SET`` leaves one set out, so that ``python -m
-realtime.beats.evaluate --tempo-model PATH`` scores it unseen. The comb and the sound do not depend on
-the prior, so one pass gives the rows.
+realtime.beats.evaluate --tempo-model PATH`` scores it unseen; ``--cross-validate K`` instead deals the
+clips of all sets to K folds and prints the scores of every clip tracked with a prior fitted on the other
+folds. The comb and the sound do not depend on the prior, so one pass gives the rows.
 """
 
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import sys
 from pathlib import Path
@@ -25,7 +28,7 @@ from pathlib import Path
 import numpy as np
 from scipy.optimize import minimize
 
-from realtime.beats.evaluate import Clip, blocks, set_clips, shared_root
+from realtime.beats.evaluate import SET_NAMES, Clip, blocks, score, set_clips, shared_root, summarise, track_file
 from realtime.beats.tracker import SOUND_LIMIT, TEMPO_MODEL, BeatTracker, TempoEstimator
 
 SETS = {"dev": ("dev",), "gtzan": ("gtzan",), "tang": ("valid", "train")}
@@ -128,6 +131,33 @@ def level_right(part: tuple, model: dict, bpms: np.ndarray, log_tempo: np.ndarra
     return float(np.mean(np.abs(np.log(chosen / bpm)) <= np.log1p(RIGHT)))
 
 
+def to_model(theta: np.ndarray, comb_weight: float, mean: np.ndarray, scale: np.ndarray) -> dict:
+    """The fitted weights as the tracker reads them: the prior divided by the comb's weight."""
+    n = TempoEstimator.N_SOUND + 1
+    return {"u": [round(float(w / comb_weight), 6) for w in theta[1:1 + n]],
+            "u2": [round(float(w / comb_weight), 6) for w in theta[1 + n:]],
+            "mean": [round(float(m), 6) for m in mean], "scale": [round(float(s), 6) for s in scale]}
+
+
+def cross_validate(clips: list[tuple[str, Clip]], parts: list[tuple], log_tempo: np.ndarray, l2: float,
+                   folds: int) -> dict[str, dict]:
+    """The evaluate summary per set (dev, gtzan, valid, train) of every clip tracked with a prior fitted
+    on the other folds (the clips of all sets dealt to folds at random, seed 0): unseen recordings of
+    kinds that were trained on."""
+    fold = np.random.default_rng(0).permutation(len(clips)) % folds
+    scored: dict[str, dict] = {}
+    for held in range(folds):
+        model = to_model(*fit([p for p, f in zip(parts, fold) if f != held], log_tempo, l2))
+        make = functools.partial(BeatTracker, tempo_model=model)
+        for (key, clip), f in zip(clips, fold):
+            if f == held:
+                reference = np.loadtxt(clip.beats, ndmin=1)
+                downbeats = np.loadtxt(clip.downbeats, ndmin=1) if clip.downbeats else None
+                scored.setdefault(key, {})[clip.name] = {"ours": score(reference, track_file(clip.audio, make),
+                                                                        downbeats)}
+    return {key: summarise(rows, "ours") for key, rows in scored.items()}
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data", type=Path, default=shared_root(), help="shared data root (default ../shared)")
@@ -135,25 +165,33 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=TEMPO_MODEL,
                         help=f"where to write the model (default {TEMPO_MODEL})")
     parser.add_argument("--l2", type=float, default=0.01, help="L2 penalty on the sound's weights")
+    parser.add_argument("--cross-validate", type=int, metavar="FOLDS",
+                        help="print the beat scores of every clip tracked with a prior fitted on the other "
+                             "folds, and write no model")
     args = parser.parse_args(argv)
-    clips = {name: [c for key in keys for c in set_clips(args.data, key)] for name, keys in SETS.items()}
-    if not any(clips.values()):
+    keyed = [(key, clip) for keys in SETS.values() for key in keys for clip in set_clips(args.data, key)]
+    if not keyed:
         print(f"error: no beat data under {args.data} (set --data or CHOREO_SHARED)", file=sys.stderr)
         return 2
-    parts = {name: [clip_rows(clip) for clip in group] for name, group in clips.items()}
     probe = TempoEstimator(100.0, model=NEUTRAL)
     bpms, log_tempo = probe.bpms, np.log2(probe.bpms / 100.0)
+    rows = [clip_rows(clip) for _, clip in keyed]
+    if args.cross_validate:
+        scores = cross_validate(keyed, rows, log_tempo, args.l2, args.cross_validate)
+        for key, m in sorted(scores.items(), key=lambda item: list(SET_NAMES).index(item[0])):
+            print(f"{SET_NAMES[key]}: F {m['F']:.3f}, CMLt {m['CMLt']:.3f}, AMLt {m['AMLt']:.3f}, "
+                  f"wrong tempo level {m['wrong_level']} of {m['clips']}, lock-on {m['lock_s_median']:.1f} s")
+        return 0
+    set_of = {key: name for name, keys in SETS.items() for key in keys}
+    parts = {name: [p for (key, _), p in zip(keyed, rows) if set_of[key] == name] for name in SETS}
     used = [p for name, group in parts.items() if name != args.hold_out for p in group]
     theta, comb_weight, mean, scale = fit(used, log_tempo, args.l2)
-    n = TempoEstimator.N_SOUND + 1
-    model = {"u": [round(float(w / comb_weight), 6) for w in theta[1:1 + n]],
-             "u2": [round(float(w / comb_weight), 6) for w in theta[1 + n:]],
-             "mean": [round(float(m), 6) for m in mean], "scale": [round(float(s), 6) for s in scale],
-             "inputs": ["1"] + SOUND, "fitted_comb_weight": round(comb_weight, 4), "l2": args.l2,
-             "trained_on": {name: len(group) for name, group in clips.items() if name != args.hold_out},
-             "rows": sum(len(p[0]) for p in used),
-             "command": "python -m realtime.beats.train_tempo"
-             + (f" --hold-out {args.hold_out}" if args.hold_out else "")}
+    model = to_model(theta, comb_weight, mean, scale)
+    model.update({"inputs": ["1"] + SOUND, "fitted_comb_weight": round(comb_weight, 4), "l2": args.l2,
+                  "trained_on": {name: len(group) for name, group in parts.items() if name != args.hold_out},
+                  "rows": sum(len(p[0]) for p in used),
+                  "command": "python -m realtime.beats.train_tempo"
+                  + (f" --hold-out {args.hold_out}" if args.hold_out else "")})
     report = {}
     for name, group in parts.items():
         shares = [level_right(p, model, bpms, log_tempo) for p in group if len(p[0])]
