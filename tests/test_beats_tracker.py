@@ -220,3 +220,19 @@ def test_meter_and_downbeats_of_an_accented_click_track(meter: int, bpm: float, 
     # the beats in between count up 2, 3 (, 4)
     positions = [s.bar_position for s in late if s.beat]
     assert all(b == a % meter + 1 for a, b in zip(positions, positions[1:]))
+
+
+def test_a_missing_or_corrupt_beat_model_is_one_clear_error(tmp_path):
+    """The tempo prior's and the bar model's weights: a bad file names itself and its rebuild command."""
+    from realtime.beats.tracker import BeatModelError, load_bar_model, load_tempo_model
+
+    bad = tmp_path / "tempo_model.json"
+    bad.write_text("{not json")
+    with pytest.raises(BeatModelError, match="tempo_model.json.*train_tempo"):
+        load_tempo_model(bad)
+    bad.write_text("[1, 2]")
+    with pytest.raises(BeatModelError, match="not a weights object"):
+        load_tempo_model(bad)
+    with pytest.raises(BeatModelError, match="absent.json.*train_bars"):
+        load_bar_model(tmp_path / "absent.json")
+    assert load_tempo_model() and load_bar_model()  # the shipped ones load

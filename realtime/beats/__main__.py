@@ -13,7 +13,7 @@ import json
 import sys
 
 from realtime.audio import AudioInputError, FileSource
-from realtime.beats.tracker import BeatTracker
+from realtime.beats.tracker import BeatModelError, BeatTracker
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -28,7 +28,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {err}", file=sys.stderr)
         return 2
     with source:
-        tracker = BeatTracker(source.sample_rate)
+        try:
+            tracker = BeatTracker(source.sample_rate)
+        except BeatModelError as err:
+            print(f"error: {err}", file=sys.stderr)
+            return 2
         try:
             while (block := source.read()) is not None:
                 for state in tracker.process(block.samples, block.start):

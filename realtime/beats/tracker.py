@@ -172,9 +172,25 @@ def sound_map() -> np.ndarray:
     return mapping
 
 
+class BeatModelError(ValueError):
+    """A beat model's weights file is missing or corrupt (one line, naming the file and its command)."""
+
+
+def load_weights(path: Path, command: str) -> dict:
+    """A JSON weights file written by ``command``; a missing or unreadable one is a BeatModelError."""
+    try:
+        weights = json.loads(Path(path).read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
+        raise BeatModelError(f"beat model {path} is missing or corrupt ({error}); rebuild it with "
+                             f"`{command}`") from None
+    if not isinstance(weights, dict):
+        raise BeatModelError(f"beat model {path} is not a weights object; rebuild it with `{command}`")
+    return weights
+
+
 def load_tempo_model(path: Path = TEMPO_MODEL) -> dict:
     """The tempo prior's weights (written by ``python -m realtime.beats.train_tempo``)."""
-    return json.loads(path.read_text())
+    return load_weights(path, "python -m realtime.beats.train_tempo")
 
 
 class TempoEstimator:
@@ -428,7 +444,7 @@ class BarTracker:
 
 def load_bar_model(path: Path = BAR_MODEL) -> dict:
     """The downbeat model's weights (written by ``python -m realtime.beats.train_bars``)."""
-    return json.loads(path.read_text())
+    return load_weights(path, "python -m realtime.beats.train_bars")
 
 
 class BeatTracker:
