@@ -6,7 +6,9 @@ For patching a stage tool (TouchDesigner, Resolume, ...) without music or the mo
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -47,17 +49,19 @@ class BeatClock:
         return position - beat, BeatEvent(beat, self.bpm, 1.0, beat % 4 + 1, 4) if fired else None  # 4/4 bars
 
 
-def replay(poses: np.ndarray, feed: OscFeed, fps: float, loop: bool, bpm: float, style: str) -> int:
-    """Send poses at `fps` in real time (sleeping between frames); returns frames sent."""
+def replay(poses: np.ndarray, feed: OscFeed, fps: float, loop: bool, bpm: float, style: str,
+           stop: threading.Event) -> int:
+    """Send poses at `fps` in real time (waiting between frames) until the end or `stop`; returns
+    frames sent."""
     clock = BeatClock(bpm, fps)
     start = time.monotonic()
     unix_start = time.time()
     index = 0
-    while loop or index < len(poses):
+    while (loop or index < len(poses)) and not stop.is_set():
         due = index / fps
         delay = start + due - time.monotonic()
-        if delay > 0:
-            time.sleep(delay)
+        if delay > 0 and stop.wait(delay):
+            break
         phase, beat = clock.process(index)
         frame = FeedFrame(index=index, time=due, pose=poses[index % len(poses)], beat=beat,
                           phase=phase, tempo=bpm, style=style)
@@ -89,11 +93,14 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
+    # Ctrl-C only sets a flag, checked between frames: an interrupt raised inside a send could
+    # leave the sender's lock held and hang the close (it did, rarely, in the test of this loop).
+    stop = threading.Event()
+    previous = signal.signal(signal.SIGINT, lambda *_: stop.set())
     try:
-        frames = replay(poses, feed, args.fps, args.loop, args.bpm, args.style)
-    except KeyboardInterrupt:
-        frames = feed.frames
+        frames = replay(poses, feed, args.fps, args.loop, args.bpm, args.style, stop)
     finally:
+        signal.signal(signal.SIGINT, previous)
         feed.close()
     for stats in feed.stats:
         print(f"{stats.address[0]}:{stats.address[1]}: {frames} frames, {stats.packets} packets, "
