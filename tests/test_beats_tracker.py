@@ -230,9 +230,10 @@ def test_a_missing_or_corrupt_beat_model_is_one_clear_error(tmp_path):
     bad.write_text("{not json")
     with pytest.raises(BeatModelError, match="tempo_model.json.*train_tempo"):
         load_tempo_model(bad)
-    bad.write_text("[1, 2]")
-    with pytest.raises(BeatModelError, match="not a weights object"):
-        load_tempo_model(bad)
+    for wrong in ("[1, 2]", "{}"):
+        bad.write_text(wrong)
+        with pytest.raises(BeatModelError, match="not a weights object"):
+            load_tempo_model(bad)
     with pytest.raises(BeatModelError, match="absent.json.*train_bars"):
         load_bar_model(tmp_path / "absent.json")
     assert load_tempo_model() and load_bar_model()  # the shipped ones load

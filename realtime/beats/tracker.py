@@ -176,21 +176,23 @@ class BeatModelError(ValueError):
     """A beat model's weights file is missing or corrupt (one line, naming the file and its command)."""
 
 
-def load_weights(path: Path, command: str) -> dict:
-    """A JSON weights file written by ``command``; a missing or unreadable one is a BeatModelError."""
+def load_weights(path: Path, command: str, keys: tuple[str, ...]) -> dict:
+    """A JSON weights file written by ``command`` holding ``keys``; a missing, unreadable or
+    incomplete one is a BeatModelError."""
     try:
         weights = json.loads(Path(path).read_text())
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
         raise BeatModelError(f"beat model {path} is missing or corrupt ({error}); rebuild it with "
                              f"`{command}`") from None
-    if not isinstance(weights, dict):
-        raise BeatModelError(f"beat model {path} is not a weights object; rebuild it with `{command}`")
+    if not isinstance(weights, dict) or not all(key in weights for key in keys):
+        raise BeatModelError(f"beat model {path} is not a weights object with {', '.join(keys)}; "
+                             f"rebuild it with `{command}`")
     return weights
 
 
 def load_tempo_model(path: Path = TEMPO_MODEL) -> dict:
     """The tempo prior's weights (written by ``python -m realtime.beats.train_tempo``)."""
-    return load_weights(path, "python -m realtime.beats.train_tempo")
+    return load_weights(path, "python -m realtime.beats.train_tempo", ("u", "u2", "mean", "scale"))
 
 
 class TempoEstimator:
@@ -444,7 +446,7 @@ class BarTracker:
 
 def load_bar_model(path: Path = BAR_MODEL) -> dict:
     """The downbeat model's weights (written by ``python -m realtime.beats.train_bars``)."""
-    return load_weights(path, "python -m realtime.beats.train_bars")
+    return load_weights(path, "python -m realtime.beats.train_bars", ("weights", "bias"))
 
 
 class BeatTracker:
