@@ -46,10 +46,10 @@ class Song:
     vectors: np.ndarray  # [n, F]
 
 
-def song_features(path: Path, song_id: str, style: str, config: MelConfig) -> Song:
-    features = StyleFeatures(config)
+def song_features(path: Path, song_id: str, style: str) -> Song:
     due, vectors, frames = [], [], 0
     with FileSource(path, block_size=FileSource.FAST_BLOCK, realtime=False) as source:
+        features = StyleFeatures(MelConfig(source.sample_rate, FPS))  # the beats' sample clock
         for frames, (mel, state) in enumerate(analysed_frames(source, FPS), start=1):
             vector = features.process(mel, state)
             if vector is not None:
@@ -156,7 +156,7 @@ def main(argv: list[str] | None = None) -> int:
     if songs is None:
         songs = {}
         for row in rows:
-            songs[row["id"]] = song_features(root / "audio" / f"{row['id']}.ogg", row["id"], row["style"], config)
+            songs[row["id"]] = song_features(root / "audio" / f"{row['id']}.ogg", row["id"], row["style"])
             print(f"  {row['id']}: {songs[row['id']].frames} frames", file=sys.stderr)
         if args.features_cache:
             save_cache(args.features_cache, description, songs)

@@ -13,6 +13,7 @@ import pytest
 
 from conftest import REPO, shared_path
 from realtime.audio import FileSource
+from realtime.beats.tracker import BeatState
 from realtime.dance import DEFAULT_MODEL, DanceRuntime
 from realtime.engine import Engine
 from realtime.groove import demo_groove_wav
@@ -112,6 +113,35 @@ def test_timbre_is_the_spectral_shape_whatever_the_loudness() -> None:
     assert np.abs(bright - quiet).max() > 0.5
 
 
+def meter_cues(beats_per_bar: int, level: float = 0.0) -> tuple[float, float]:
+    """The two meter features after 40 s of a synthetic bar: a bass hit on each bar's first beat
+    and a chord whose colour follows the beat's place in the bar, on a 100 BPM beat grid that
+    real `BeatState`s (as the tracker gives them) report."""
+    config = MelConfig(22050, FPS)
+    features = StyleFeatures(config)
+    rng = np.random.default_rng(beats_per_bar)
+    period = 60.0 / 100.0 * config.sample_rate  # samples
+    colours = rng.normal(0.0, 1.0, (beats_per_bar, config.n_mels))
+    vector = None
+    for k in range(40 * FPS):
+        sample = config.boundary(k)
+        beat, phase = divmod(sample / period, 1.0)
+        place = int(beat) % beats_per_bar
+        frame = level + 0.8 * colours[place] + rng.normal(0.0, 0.2, config.n_mels)
+        if place == 0 and phase < 0.15:
+            frame[:12] += 3.0  # the bass on beat 1
+        state = BeatState(sample, False, None, 100.0, 1.0, round((beat + 1) * period), phase)
+        vector = features.process(frame.astype(np.float32), state) if k < 40 * FPS - 1 else features.vector(100.0)
+    return tuple(float(vector[features.names.index(name)]) for name in ("meter_spectral", "meter_bass"))
+
+
+def test_meter_cues_tell_a_bar_of_3_from_a_bar_of_4_whatever_the_loudness() -> None:
+    waltz, four, loud_waltz = meter_cues(3), meter_cues(4), meter_cues(3, level=3.0)
+    assert waltz[0] > 0.2 and waltz[1] > 0.2, waltz
+    assert four[0] < -0.2 and four[1] < -0.2, four
+    np.testing.assert_allclose(loud_waltz, waltz, atol=0.05)
+
+
 def shipped_copy(tmp_path: Path) -> Path:
     path = tmp_path / "style.npz"
     shutil.copy(DEFAULT_STYLE_MODEL, path)
@@ -198,9 +228,9 @@ def test_given_style_overrides_and_none_means_auto(groove_file: Path) -> None:
 
 def test_valid_songs_decided_within_10_s() -> None:
     """The held-out valid songs, streamed as live: each decided (a style, not the blend) within
-    10 s of music. Right 15 s in: 2 of the 5, C_6 and W_24 (the goal is 5; docs/style.md: T_2 is
-    heard as a waltz until 22 s, W_10 as a rumba until 30 s, R_9 as a waltz until 84 s); 30 s in:
-    3 of the 5."""
+    10 s of music. Right 15 s in: 1 of the 5, W_24 (the goal is 5; docs/style.md: C_6 is heard as
+    a tango until 24 s, T_2 as a waltz until 22 s, W_10 as a rumba until 23 s, R_9 as a waltz until
+    84 s); 30 s in: 4 of the 5."""
     root = shared_path("data", "tang2018")
     with open(root / "manifest.csv", newline="") as handle:
         rows = [row for row in csv.DictReader(handle) if row["split"] == "valid"]
@@ -215,4 +245,4 @@ def test_valid_songs_decided_within_10_s() -> None:
                 if k == 15 * FPS:
                     at_15.append(recogniser.style == row["style"])
         at_30.append(recogniser.style == row["style"])
-    assert len(rows) == 5 and sum(at_15) >= 2 and sum(at_30) >= 3, (at_15, at_30)
+    assert len(rows) == 5 and sum(at_15) >= 1 and sum(at_30) >= 4, (at_15, at_30)

@@ -14,12 +14,16 @@ From the engine's own log-mel frames (`realtime.mel.StreamingMel`) and the beat 
 * tempo: log2(BPM / 120) folded onto one octave (cos, sin: a tracker that hears 87 or 174 BPM
   says the same) and the tracker's confidence, each a running mean. The unfolded tempo was
   left out: the tracker's octave errors in a song's first seconds (a tango heard at half tempo)
-  made it pull towards the wrong style.
+  made it pull towards the wrong style;
+* meter (`BeatMeter`, per tracker beat): 3/4 against 4/4 from the beat-synchronous spectrum
+  (a beat sounds like the beats 3 and 6 before it in a waltz, 4 and 8 in the rest) and from where
+  the bass onsets fall in a bar of 3 against a bar of 4 — the waltzes (80-88 BPM) sit among the
+  rumbas' tempi, and the tracker's own meter is still at 4 on most waltz beats of the first 8 s.
 
 The spread of the spectral shape, the flux per band group, the flux per quarter of the beat, the
 unfolded tempo, the beat tracker's meter (how often `BeatState.meter` says 3/4; in a song's first
-15 s it says so for rumbas as often as for waltzes) and a meter of our own (the bass onset at each
-tracker beat, its autocorrelation at 1-6 beats) were tried and left out: none raised the
+15 s it says so for rumbas as often as for waltzes) and an autocorrelation of the bass onset at each
+tracker beat at 1-6 beats were tried and left out: none raised the
 leave-one-song-out cross-validation on the tracker shipped (docs/style.md). Running means weigh every frame equally for the first `memory_s` of music (so the
 first seconds already give a usable vector), then forget with that time constant (a new song in a
 live set takes over). Silent frames are skipped; `silence_reset_s` of silence starts the summary
@@ -40,6 +44,95 @@ FIXED_LAGS_S = tuple(np.geomspace(0.2, 4.0, 16).round(3).tolist())
 MAX_LAG_S = 8.0
 SHORT_LAGS_S = 1.6  # every frame lag up to this
 TIMBRE_GROUPS = 8
+METER_LAGS = (3, 4, 6, 8)  # beats: a bar of 3 comes back at 3 and 6, a bar of 4 at 4 and 8
+METER_GROUPS = 16  # band groups of the beat-synchronous spectrum
+BASS_BANDS = 12  # the lowest mel bands: the bass onsets
+METER_MEMORY_BEATS = 24.0
+SLOT_DECAY = 0.9
+
+
+class BeatMeter:
+    """Two meter cues, updated once per tracker beat from the frames heard since the beat before.
+
+    * `meter_spectral`: each beat's mean log-mel spectrum (16 band groups, less its mean) against
+      the beats 3, 4, 6 and 8 before it: the running mean L1 distance d_L at each lag, and
+      (d4 + d8 - d3 - d6) / (d3 + d4 + d6 + d8): above 0 when the music repeats every 3 beats (a
+      waltz's oom-pah-pah), below when every 2 or 4;
+    * `meter_bass`: the bass onset (rise of the 12 lowest mel bands) summed per beat into decaying
+      slots, beat k into slot k mod 3 and k mod 4, and how far the heaviest slot stands out
+      (max / mean - 1) under 3 less under 4: the bar's first beat carries the bass.
+
+    Both are scale-free (loudness does not count) and 0 until the beats are there. A beat is
+    noticed when the tracker's predicted next beat moves on by more than half a period.
+    """
+
+    def __init__(self, mel_config: MelConfig) -> None:
+        self._sample_rate = mel_config.sample_rate
+        n = mel_config.n_mels
+        if n % METER_GROUPS:
+            raise ValueError(f"the meter features need a multiple of {METER_GROUPS} mel bands, not {n}")
+        self._groups = np.kron(np.eye(METER_GROUPS), np.full((n // METER_GROUPS, 1), 1.0 / (n // METER_GROUPS)))
+        self._groups -= 1.0 / n
+        self._lags = np.asarray(METER_LAGS)
+        self._mel = np.zeros(n)
+        self._history = np.zeros((max(METER_LAGS) + 1, METER_GROUPS))  # beat spectra, newest first
+        self._slots = (np.zeros(3), np.zeros(4))
+        self._distance = np.zeros(len(METER_LAGS))
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the beats heard (a new song)."""
+        self._mel[:] = 0.0
+        self._frames = 0
+        self._bass = 0.0
+        self._next: float | None = None
+        self._history[:] = 0.0
+        for slots in self._slots:
+            slots[:] = 0.0
+        self._distance[:] = 0.0
+        self.beats = 0
+        self._compared = 0
+
+    def process(self, mel_frame: np.ndarray, bass_rise: float, beat_state: BeatState | None) -> None:
+        """One non-silent frame: its log-mel and bass onset, and the tracker's newest state."""
+        self._mel += mel_frame
+        self._frames += 1
+        self._bass += bass_rise
+        if beat_state is None or beat_state.bpm <= 0:
+            return
+        upcoming = beat_state.next_beat_sample
+        if self._next is not None and upcoming - self._next > 30.0 * self._sample_rate / beat_state.bpm:
+            self._beat()
+        self._next = upcoming
+
+    def _beat(self) -> None:
+        spectrum = (self._mel / self._frames) @ self._groups
+        bass = self._bass / self._frames
+        self._mel[:] = 0.0
+        self._frames = 0
+        self._bass = 0.0
+        self._history[1:] = self._history[:-1]
+        self._history[0] = spectrum
+        self.beats += 1
+        if self.beats > max(METER_LAGS):
+            self._compared += 1
+            alpha = max(1.0 / self._compared, 1.0 / METER_MEMORY_BEATS)
+            distance = np.abs(self._history[self._lags] - spectrum).sum(axis=1)  # the scale cancels below
+            self._distance += alpha * (distance - self._distance)
+        for slots in self._slots:
+            slot = self.beats % slots.size
+            slots[slot] = SLOT_DECAY * slots[slot] + bass
+
+    def vector(self) -> tuple[float, float]:
+        """(meter_spectral, meter_bass) now."""
+        d3, d4, d6, d8 = self._distance.tolist()
+        total = d3 + d4 + d6 + d8
+        spectral = (d4 + d8 - d3 - d6) / total if total > 0 else 0.0
+        stand_out = []
+        for slots in self._slots:
+            total = float(slots.sum())
+            stand_out.append(float(slots.max()) * slots.size / total - 1.0 if total > 0 else 0.0)
+        return spectral, stand_out[0] - stand_out[1]
 
 
 class StyleFeatures:
@@ -70,6 +163,7 @@ class StyleFeatures:
         self._timbre_matrix = np.kron(np.eye(TIMBRE_GROUPS), np.full((n // TIMBRE_GROUPS, 1), TIMBRE_GROUPS / n))
         self._timbre_matrix -= 1.0 / n
         self._per_band = 1.0 / n
+        self.meter = BeatMeter(mel_config)
         # The running means that take each frame with the same weight, as one array updated in
         # place (means <- (1 - alpha) means + alpha sample: the fewest numpy calls a frame, the
         # same each frame): the flux autocorrelation at lags 0 ... max_lag, the log-mel per band.
@@ -81,7 +175,8 @@ class StyleFeatures:
                       + [f"acf_{m:g}_beats" for m in BEAT_MULTIPLES]
                       + ["tempo_octave_cos", "tempo_octave_sin", "tempo_confidence"]
                       + [f"acf_{k}_frames" for k in range(1, self._short + 1)]
-                      + [f"timbre_{g}" for g in range(TIMBRE_GROUPS)])
+                      + [f"timbre_{g}" for g in range(TIMBRE_GROUPS)]
+                      + ["meter_spectral", "meter_bass"])
         self.reset()
 
     @property
@@ -98,6 +193,7 @@ class StyleFeatures:
         self._means[:] = 0.0
         self._ring[:] = 0.0
         self._at = 0
+        self.meter.reset()
 
     def process(self, mel_frame: np.ndarray, beat_state: BeatState | None) -> np.ndarray | None:
         """Take one frame: log-mel [n_mels] and the tracker's newest state (None before its first).
@@ -113,7 +209,9 @@ class StyleFeatures:
         self._silent = 0
         previous = self._previous if self._previous is not None else mel_frame
         self._previous = mel_frame
-        flux = float(np.maximum(mel_frame - previous, 0.0).sum()) * self._per_band
+        rise = np.maximum(mel_frame - previous, 0.0)
+        flux = float(rise.sum()) * self._per_band
+        self.meter.process(mel_frame, float(rise[:BASS_BANDS].sum()), beat_state)
         self.frames += 1
         alpha = max(1.0 / self.frames, self._min_alpha)
         bpm = float(beat_state.bpm) if beat_state is not None else 0.0
@@ -156,13 +254,17 @@ class StyleFeatures:
             out[tempo:tempo + short] /= zero
             out[tempo + reach:tempo + short] = 0.0  # lag k sits at tempo + k - 1
         out[fixed + beats:tempo] = self._tempo
-        out[tempo + short:] = self._mel_mean @ self._timbre_matrix
+        timbre = tempo + short
+        out[timbre:timbre + TIMBRE_GROUPS] = self._mel_mean @ self._timbre_matrix
+        out[timbre + TIMBRE_GROUPS:] = self.meter.vector()
         return out
 
     def describe(self) -> dict:
         """The parameters a trained style model must match."""
         return {"beat_multiples": list(BEAT_MULTIPLES), "fixed_lags_s": list(FIXED_LAGS_S),
                 "max_lag_s": MAX_LAG_S, "short_lags_s": SHORT_LAGS_S, "timbre_groups": TIMBRE_GROUPS,
+                "meter_lags_beats": list(METER_LAGS), "meter_groups": METER_GROUPS, "bass_bands": BASS_BANDS,
+                "meter_memory_beats": METER_MEMORY_BEATS, "slot_decay": SLOT_DECAY,
                 "memory_s": 1.0 / (self._min_alpha * self.fps),
                 "silence_level": self._silence_level, "silence_reset_s": self._silence_frames / self.fps,
                 "every_frames": self._every, "min_frames": self._min_frames, "names": self.names}
