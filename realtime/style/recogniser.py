@@ -26,7 +26,7 @@ class StyleModelError(RuntimeError):
 
 
 class StyleModel:
-    """Linear class scores on standardised features and their softmax, plain numpy (a 75 x 4
+    """Linear class scores on standardised features and their softmax, plain numpy (a 77 x 4
     product; `models/train_style.py` fits them by a linear discriminant analysis)."""
 
     def __init__(self, styles: tuple[str, ...], mean: np.ndarray, scale: np.ndarray, weights: np.ndarray,
