@@ -223,8 +223,9 @@ def test_meter_and_downbeats_of_an_accented_click_track(meter: int, bpm: float, 
 
 
 def test_a_missing_or_corrupt_beat_model_is_one_clear_error(tmp_path):
-    """The tempo prior's and the bar model's weights: a bad file names itself and its rebuild command."""
-    from realtime.beats.tracker import BeatModelError, load_bar_model, load_tempo_model
+    """The tempo prior's, the beat activation's and the bar model's weights: a bad file names itself and
+    its rebuild command."""
+    from realtime.beats.tracker import BeatModelError, load_bar_model, load_onset_model, load_tempo_model
 
     bad = tmp_path / "tempo_model.json"
     bad.write_text("{not json")
@@ -236,4 +237,29 @@ def test_a_missing_or_corrupt_beat_model_is_one_clear_error(tmp_path):
             load_tempo_model(bad)
     with pytest.raises(BeatModelError, match="absent.json.*train_bars"):
         load_bar_model(tmp_path / "absent.json")
-    assert load_tempo_model() and load_bar_model()  # the shipped ones load
+    bad.write_text('{"context": 8}')
+    with pytest.raises(BeatModelError, match="tempo_model.json is not a weights object.*train_onsets"):
+        load_onset_model(bad)
+    assert load_tempo_model() and load_bar_model() and load_onset_model()  # the shipped ones load
+
+
+def test_the_onset_activation_is_its_training_network_on_any_blocks() -> None:
+    """The numpy activation the tracker runs equals the torch network it was trained as (the weight
+    layout, the causal padding, the standardisation), whatever the blocks' sizes."""
+    torch = pytest.importorskip("torch")
+    from realtime.beats import train_onsets
+    from realtime.beats.tracker import OnsetActivation
+
+    torch.manual_seed(0)
+    net = train_onsets.network()
+    features = np.random.default_rng(0).standard_normal((150, 40))
+    inputs = train_onsets.activation_inputs(features)
+    model = train_onsets.weights(net, inputs.mean(axis=0), inputs.std(axis=0))
+    standard = (inputs - np.asarray(model["mean"])) / np.asarray(model["scale"])
+    with torch.no_grad():
+        expected = torch.sigmoid(net(torch.from_numpy(standard.T[None].astype(np.float32))))[0, 0].numpy()
+    activation = OnsetActivation(model)
+    got = np.concatenate([activation.process(features[a:b]) for a, b in ((0, 1), (1, 64), (64, 100), (100, 150))])
+    np.testing.assert_allclose(got, expected, atol=1e-4)
+    activation.reset()
+    np.testing.assert_allclose(activation.process(features[:64]), expected[:64], atol=1e-4)

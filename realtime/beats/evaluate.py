@@ -1,7 +1,7 @@
 """Score the online tracker against ground-truth beats and downbeats, next to raw aubio ``tempo``.
 
 ``python -m realtime.beats.evaluate [--data DIR] [--sets dev,gtzan,valid,train] [--json OUT]
-[--peers DIR] [--wav-out DIR] [--bar-model PATH] [--tempo-model PATH]``
+[--peers DIR] [--wav-out DIR] [--bar-model PATH] [--tempo-model PATH] [--onset-model PATH]``
 
 Per set: mir_eval beat F-measure (+-70 ms), CMLt and AMLt; the tempo level (the median inter-beat interval
 of the estimate against the reference's: 1, x2, x1/2, x3/2, x2/3, x3, x1/3 or other) and how many clips are
@@ -12,7 +12,8 @@ bar) found against the annotated one. The first 5 s of reference and estimate ar
 ``--wav-out DIR`` writes every clip as 16-bit 44.1 kHz wav (what madmom's programs read) and exits;
 ``--peers DIR`` also scores ``DIR/<clip>.<tracker>.beats`` files written by other trackers on those wavs.
 ``--bar-model PATH`` uses another downbeat model (e.g. one trained with a set held out by ``train_bars``),
-``--tempo-model PATH`` another tempo prior (e.g. one trained with a set held out by ``train_tempo``).
+``--tempo-model PATH`` another tempo prior (e.g. one trained with a set held out by ``train_tempo``),
+``--onset-model PATH`` another beat activation (``train_onsets``).
 """
 
 from __future__ import annotations
@@ -36,8 +37,8 @@ import soundfile as sf
 from scipy.signal import resample_poly
 
 from realtime.audio import FileSource
-from realtime.beats.tracker import (BarTracker, BeatTracker, TempoEstimator, analysis_window, default_hop,
-                                    load_bar_model, load_tempo_model)
+from realtime.beats.tracker import (BarTracker, BeatTracker, OnsetActivation, TempoEstimator, analysis_window,
+                                    default_hop, load_bar_model, load_onset_model, load_tempo_model)
 
 BLOCK = 1024  # samples per block handed to the trackers, like a live source
 SET_NAMES = {"dev": "beats-dev", "gtzan": "beats-gtzan", "valid": "tang2018 valid", "train": "tang2018 train"}
@@ -278,6 +279,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--wav-out", type=Path, help="write the clips as 16-bit 44.1 kHz wav here, then exit")
     parser.add_argument("--bar-model", type=Path, help="downbeat model JSON (default: the shipped one)")
     parser.add_argument("--tempo-model", type=Path, help="tempo prior JSON (default: the shipped one)")
+    parser.add_argument("--onset-model", type=Path, help="beat activation JSON (default: the shipped one)")
     args = parser.parse_args(argv)
     keys = [k.strip() for k in args.sets.split(",") if k.strip()]
     unknown = [k for k in keys if k not in SET_NAMES]
@@ -287,7 +289,8 @@ def main(argv: list[str] | None = None) -> int:
     models = {}
     for option, key, load, check in ((args.bar_model, "bar_model", load_bar_model, BarTracker),
                                      (args.tempo_model, "tempo_model", load_tempo_model,
-                                      functools.partial(TempoEstimator, 100.0))):
+                                      functools.partial(TempoEstimator, 100.0)),
+                                     (args.onset_model, "onset_model", load_onset_model, OnsetActivation)):
         if option:
             try:
                 models[key] = load(option)

@@ -11,11 +11,14 @@ Stages (each with ``process``/``reset``, usable on a live stream or a file alike
   eighth-note grid. Weighted by a log-Gaussian tempo prior (the octave choice) whose centre and width
   follow the sound (where the onsets are, the spectral shape: ``tempo_model.json``), with sub-state
   interpolation (no BPM bias) and hysteresis against octave flips.
+* ``OnsetActivation`` a small learned causal network (``onset_model.json``) over the last few hops' log-mel
+  rise and spectral shape: how likely a beat is at each hop. The beat phase reads the envelope weighed
+  by it (an onset that looks like a beat counts, an off-beat hi-hat less); the tempo reads the plain one.
 * ``BarTracker``     meter (3 or 4) and the bar's first beat from a few features of each beat and a small
   logistic model (``bar_model.json``), in decaying per-meter slots.
 * ``BeatTracker``    a beat grid that is predicted ahead of time and fires when the sample clock reaches the
   predicted beat; half a beat after each beat it re-estimates the phase from a comb over the last 16 beats
-  of the envelope and pulls the next beat towards it (a PLL). A different phase
+  of the activation-weighed envelope and pulls the next beat towards it (a PLL). A different phase
   (e.g. the off-beat) must fit 1.3x better to take over. So it keeps time through breaks and fills beats
   the envelope misses. Confidence falls to 0 within about a second of silence and no beats fire then.
 
@@ -40,6 +43,7 @@ CHROMA_HZ = (80.0, 4000.0)  # FFT bins folded into the 12 pitch classes
 MIN_BPM, MAX_BPM = 50.0, 270.0
 BAR_MODEL = Path(__file__).with_name("bar_model.json")  # the downbeat model's weights
 TEMPO_MODEL = Path(__file__).with_name("tempo_model.json")  # the tempo prior's weights
+ONSET_MODEL = Path(__file__).with_name("onset_model.json")  # the learned beat activation's weights
 SOUND_MEMORY_S = 5.0  # the running mean of the sound that the tempo prior reads
 SOUND_LIMIT = 2.0  # standardised sound features are clipped to +-2: a sound unlike any trained on stays in range
 SOUND_COLUMNS = len(BAND_GROUPS) + 24  # of OnsetEnvelope.features: the band-group flux and the log-mel bands
@@ -193,6 +197,75 @@ def load_weights(path: Path, command: str, keys: tuple[str, ...]) -> dict:
 def load_tempo_model(path: Path = TEMPO_MODEL) -> dict:
     """The tempo prior's weights (written by ``python -m realtime.beats.train_tempo``)."""
     return load_weights(path, "python -m realtime.beats.train_tempo", ("u", "u2", "mean", "scale"))
+
+
+def load_onset_model(path: Path = ONSET_MODEL) -> dict:
+    """The beat activation's weights (written by ``python -m realtime.beats.train_onsets``)."""
+    return load_weights(path, "python -m realtime.beats.train_onsets",
+                        ("context", "mean", "scale", "w1", "b1", "w2", "b2"))
+
+
+class OnsetActivation:
+    """A learned, causal beat activation: how likely a beat is at each hop, from the last few hops' sound.
+
+    Hand-made flux marks every onset; a beat is an onset with a typical spectral shape (a kick, a
+    bass note, a chord change) and a typical lead-up. A one-hidden-layer network over the last
+    ``context`` hops of the log-mel rise and the mean-removed log-mel spectrum (24 bands each,
+    standardised) gives the probability of an annotated beat within a hop (``onset_model.json``,
+    fitted by ``python -m realtime.beats.train_onsets``). It reads only hops already heard. The tracker
+    multiplies the onset envelope by it for the beat phase (so it cannot invent an onset, only weigh
+    one); the tempo's autocorrelation reads the plain envelope (fed the activation too, it put more
+    clips at a wrong level in cross-validation).
+    """
+
+    N_INPUTS = 48  # per hop: the log-mel rise and the mean-removed log-mel, 24 bands each
+
+    def __init__(self, model: dict) -> None:
+        self.context = int(model["context"])
+        self._mean = np.asarray(model["mean"], dtype=np.float64)
+        self._scale = np.asarray(model["scale"], dtype=np.float64)
+        self._w1 = np.asarray(model["w1"], dtype=np.float64)
+        self._b1 = np.asarray(model["b1"], dtype=np.float64)
+        self._w2 = np.asarray(model["w2"], dtype=np.float64).reshape(-1)
+        self._b2 = float(model["b2"])
+        hidden = self._b1.size
+        if (self._mean.size != self.N_INPUTS or self._scale.size != self.N_INPUTS
+                or self._w1.shape != (self.context * self.N_INPUTS, hidden) or self._w2.size != hidden):
+            raise ValueError(f"onset model needs {self.N_INPUTS} inputs per hop over its context, "
+                             f"and matching layers")
+        # the standardised inputs of the last context - 1 hops, then room for a batch
+        self._rows = np.zeros((self.context - 1 + OnsetEnvelope.BATCH, self.N_INPUTS))
+        self._last_mel = np.zeros(self.N_INPUTS // 2)
+        self.reset()
+
+    def process(self, features: np.ndarray) -> np.ndarray:
+        """[n]: the beat activation (0..1) of each hop of ``OnsetEnvelope.features`` [n, 40]."""
+        n = features.shape[0]
+        groups, bands = len(BAND_GROUPS), self.N_INPUTS // 2
+        mel = features[:, groups:groups + bands]
+        kept = self.context - 1
+        rows = self._rows[kept:kept + n]
+        rows[1:, :bands] = mel[1:] - mel[:-1]
+        rows[0, :bands] = mel[0] - self._last_mel
+        np.maximum(rows[:, :bands], 0.0, out=rows[:, :bands])
+        rows[:, bands:] = mel - mel.mean(axis=1, keepdims=True)
+        rows -= self._mean
+        rows /= self._scale
+        self._last_mel[:] = mel[-1]
+        # hop j's window is rows j .. j + context - 1 of the buffer, read flat: a strided view, no copy
+        step = self._rows.strides[1]
+        windows = np.lib.stride_tricks.as_strided(self._rows, (n, self.context * self.N_INPUTS),
+                                                  (self.N_INPUTS * step, step), writeable=False)
+        hidden = windows @ self._w1
+        hidden += self._b1
+        np.maximum(hidden, 0.0, out=hidden)
+        activation = 1.0 / (1.0 + np.exp(-(hidden @ self._w2 + self._b2)))
+        self._rows[:kept] = self._rows[n:n + kept]
+        return activation
+
+    def reset(self) -> None:
+        self._rows[:] = 0.0
+        self._last_mel[:] = 0.0
 
 
 class TempoEstimator:
@@ -458,7 +531,7 @@ class BeatTracker:
                  band_weights: tuple[float, ...] = BEAT_BANDS,
                  phase_decay: float = 0.93,
                  phase_margin: float = 1.3, bar_model: dict | None = None,
-                 tempo_model: dict | None = None) -> None:
+                 tempo_model: dict | None = None, onset_model: dict | None = None) -> None:
         if sample_rate <= 0:
             raise ValueError(f"sample rate must be positive, got {sample_rate}")
         self.sample_rate = int(sample_rate)
@@ -478,6 +551,7 @@ class BeatTracker:
         self.onsets = OnsetEnvelope(self.sample_rate, self.hop)
         self.tempo = TempoEstimator(self.frame_rate, model=tempo_model)
         self.bars = BarTracker(bar_model)
+        self.activation = OnsetActivation(load_onset_model() if onset_model is None else onset_model)
         # ring of the beat envelope; longer than the phase comb reaches back (beats x slowest period)
         reach = beats_in_phase_comb * 60.0 / MIN_BPM + 1.0
         self._envelope = np.zeros(int(reach * self.frame_rate) + 4)
@@ -495,6 +569,7 @@ class BeatTracker:
         self.onsets.reset()
         self.tempo.reset()
         self.bars.reset()
+        self.activation.reset()
         self._envelope[:] = 0.0
         self._frame_features[:] = 0.0
         self._beat_frame = 0  # the first frame of the beat now playing
@@ -551,18 +626,20 @@ class BeatTracker:
                 hops[broken] = 0.0
                 for i in broken:
                     powers[i] = 0.0
-            envelope = (self.onsets.process(hops) @ self._band_weights).tolist()
+            flux = self.onsets.process(hops) @ self._band_weights
+            beats = flux * self.activation.process(self.onsets.features)
             self._keep_features(self.onsets.features)
             self.tempo.hear(self.onsets.features)
-            for power, value in zip(powers, envelope):
-                states.append(self._step(power / hop, value))
+            for power, value, beat in zip(powers, flux.tolist(), beats.tolist()):
+                states.append(self._step(power / hop, value, beat))
         self._pending[:rest.size] = rest
         self._filled = rest.size
         return states
 
-    def _step(self, power: float, value: float) -> BeatState:
-        """One hop of the beat grid from its mean power and onset envelope value (Python scalars:
-        numpy's per-call cost on scalars would be most of a hop's)."""
+    def _step(self, power: float, value: float, beat: float) -> BeatState:
+        """One hop of the beat grid from its mean power, onset envelope value (the tempo's) and that
+        value weighed by the beat activation (the phase's) (Python scalars: numpy's per-call cost on
+        scalars would be most of a hop's)."""
         self._clock += self.hop
         now = self._clock
         self._power = self._power_decay * self._power + (1.0 - self._power_decay) * power
@@ -571,7 +648,7 @@ class BeatTracker:
             self._active_hops += 1
         else:
             self._silent_hops += 1
-        self._store_envelope(value)
+        self._store_envelope(beat)
         self.tempo.push(value)
         if self._frames % self._tempo_every == 0:
             self.tempo.update()
