@@ -222,41 +222,49 @@ class OnsetActivation:
 
     def __init__(self, model: dict) -> None:
         self.context = int(model["context"])
-        self._mean = np.asarray(model["mean"], dtype=np.float64)
-        self._scale = np.asarray(model["scale"], dtype=np.float64)
-        self._w1 = np.asarray(model["w1"], dtype=np.float64)
-        self._b1 = np.asarray(model["b1"], dtype=np.float64)
+        mean = np.asarray(model["mean"], dtype=np.float64)
+        scale = np.asarray(model["scale"], dtype=np.float64)
+        w1 = np.asarray(model["w1"], dtype=np.float64)
+        b1 = np.asarray(model["b1"], dtype=np.float64)
         self._w2 = np.asarray(model["w2"], dtype=np.float64).reshape(-1)
         self._b2 = float(model["b2"])
-        hidden = self._b1.size
-        if (self._mean.size != self.N_INPUTS or self._scale.size != self.N_INPUTS
-                or self._w1.shape != (self.context * self.N_INPUTS, hidden) or self._w2.size != hidden):
+        hidden = b1.size
+        if (mean.size != self.N_INPUTS or scale.size != self.N_INPUTS
+                or w1.shape != (self.context * self.N_INPUTS, hidden) or self._w2.size != hidden):
             raise ValueError(f"onset model needs {self.N_INPUTS} inputs per hop over its context, "
                              f"and matching layers")
-        # the standardised inputs of the last context - 1 hops, then room for a batch
+        # the first layer reads the raw (rise, log-mel) rows: the mean removal over the bands and the
+        # standardisation are linear, so they are folded into its weights (fewer steps per hop)
+        bands = self.N_INPUTS // 2
+        unmix = np.eye(self.N_INPUTS)
+        unmix[bands:, bands:] -= 1.0 / bands
+        per_hop = w1.reshape(self.context, self.N_INPUTS, hidden) / scale[None, :, None]
+        self._w1 = np.ascontiguousarray((unmix @ per_hop).reshape(-1, hidden))
+        self._b1 = b1 - np.einsum("i,kih->h", mean, per_hop)
+        self._start = mean  # the raw row before the stream: standardised, zero (the training's padding)
+        # the raw rows of the last context - 1 hops, then room for a batch; hop j's window is rows
+        # j .. j + context - 1 read flat (a strided view made once, no copy)
         self._rows = np.zeros((self.context - 1 + OnsetEnvelope.BATCH, self.N_INPUTS))
-        self._last_mel = np.zeros(self.N_INPUTS // 2)
+        step = self._rows.strides[1]
+        self._windows = np.lib.stride_tricks.as_strided(
+            self._rows, (OnsetEnvelope.BATCH, self.context * self.N_INPUTS), (self.N_INPUTS * step, step),
+            writeable=False)
+        self._mel = np.zeros((OnsetEnvelope.BATCH + 1, bands))  # the log-mel of the hop before, then a batch's
         self.reset()
 
     def process(self, features: np.ndarray) -> np.ndarray:
         """[n]: the beat activation (0..1) of each hop of ``OnsetEnvelope.features`` [n, 40]."""
         n = features.shape[0]
         groups, bands = len(BAND_GROUPS), self.N_INPUTS // 2
-        mel = features[:, groups:groups + bands]
         kept = self.context - 1
         rows = self._rows[kept:kept + n]
-        rows[1:, :bands] = mel[1:] - mel[:-1]
-        rows[0, :bands] = mel[0] - self._last_mel
+        mel = self._mel
+        mel[1:n + 1] = features[:, groups:groups + bands]
+        np.subtract(mel[1:n + 1], mel[:n], out=rows[:, :bands])
         np.maximum(rows[:, :bands], 0.0, out=rows[:, :bands])
-        rows[:, bands:] = mel - mel.mean(axis=1, keepdims=True)
-        rows -= self._mean
-        rows /= self._scale
-        self._last_mel[:] = mel[-1]
-        # hop j's window is rows j .. j + context - 1 of the buffer, read flat: a strided view, no copy
-        step = self._rows.strides[1]
-        windows = np.lib.stride_tricks.as_strided(self._rows, (n, self.context * self.N_INPUTS),
-                                                  (self.N_INPUTS * step, step), writeable=False)
-        hidden = windows @ self._w1
+        rows[:, bands:] = mel[1:n + 1]
+        mel[0] = mel[n]
+        hidden = self._windows[:n] @ self._w1
         hidden += self._b1
         np.maximum(hidden, 0.0, out=hidden)
         activation = 1.0 / (1.0 + np.exp(-(hidden @ self._w2 + self._b2)))
@@ -264,8 +272,8 @@ class OnsetActivation:
         return activation
 
     def reset(self) -> None:
-        self._rows[:] = 0.0
-        self._last_mel[:] = 0.0
+        self._rows[:] = self._start
+        self._mel[0] = 0.0
 
 
 class TempoEstimator:
