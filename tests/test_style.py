@@ -228,9 +228,9 @@ def test_given_style_overrides_and_none_means_auto(groove_file: Path) -> None:
 
 def test_valid_songs_decided_within_10_s() -> None:
     """The held-out valid songs, streamed as live: each decided (a style, not the blend) within
-    10 s of music. Right 15 s in: 1 of the 5, W_24 (the goal is 5; docs/style.md: C_6 is heard as
-    a tango until 24 s, T_2 as a waltz until 22 s, W_10 as a rumba until 23 s, R_9 as a waltz until
-    84 s); 30 s in: 4 of the 5."""
+    10 s of music. Right 15 s in: 2 of the 5, W_10 and W_24 (the goal is 5; docs/style.md: C_6 is
+    heard as a tango until 24 s, T_2 as a waltz until 22 s, R_9 as a waltz until 83 s); 30 s in: 4
+    of the 5."""
     root = shared_path("data", "tang2018")
     with open(root / "manifest.csv", newline="") as handle:
         rows = [row for row in csv.DictReader(handle) if row["split"] == "valid"]
@@ -245,4 +245,4 @@ def test_valid_songs_decided_within_10_s() -> None:
                 if k == 15 * FPS:
                     at_15.append(recogniser.style == row["style"])
         at_30.append(recogniser.style == row["style"])
-    assert len(rows) == 5 and sum(at_15) >= 1 and sum(at_30) >= 4, (at_15, at_30)
+    assert len(rows) == 5 and sum(at_15) >= 2 and sum(at_30) >= 4, (at_15, at_30)
