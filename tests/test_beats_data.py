@@ -209,5 +209,8 @@ def test_train_onsets_fits_an_activation_that_marks_the_beats(tmp_path: Path, ca
     assert np.median(on) > np.median(between) + 0.3
     model["w1"] = model["w1"][:3]
     out.write_text(json.dumps(model))
+    capsys.readouterr()
     assert evaluate.main(["--onset-model", str(out), "--json", str(tmp_path / "out.json")]) == 2
     assert capsys.readouterr().err.strip().startswith(f"error: cannot read onset model {out}: onset model needs")
+    assert train_onsets.main(["--data", str(tmp_path), "--hold-out", "dev", "--out", str(out)]) == 2
+    assert capsys.readouterr().err.strip() == "error: no clips left to train on without dev"

@@ -1,6 +1,7 @@
 """Fit the learned beat activation of ``OnsetActivation`` on the shared annotated sets (PyTorch, CPU).
 
-``python -m realtime.beats.train_onsets [--data DIR] [--out PATH] [--steps N] [--cross-validate FOLDS]``
+``python -m realtime.beats.train_onsets [--data DIR] [--hold-out dev|gtzan|tang] [--out PATH] [--steps N]
+[--cross-validate FOLDS]``
 
 Every clip of beats-dev, beats-gtzan and tang2018 train + valid is streamed through the tracker's
 ``OnsetEnvelope``, block by block as live; each hop's inputs are the log-mel rise and the mean-removed
@@ -8,7 +9,8 @@ log-mel (24 bands each). A hop is a positive example when an annotated beat lies
 The network is a causal 1-D convolution over the last ``CONTEXT`` hops (ReLU hidden layer) and one
 logistic output, fitted by Adam on random 12 s crops (each clip drawn equally often) with a binary
 cross-entropy; the weights are written as JSON (default ``realtime/beats/onset_model.json``), with the
-inputs' standardisation, and run in numpy by the tracker.
+inputs' standardisation, and run in numpy by the tracker. ``--hold-out SET`` leaves one set out, so that
+``python -m realtime.beats.evaluate --onset-model PATH`` scores it unseen.
 
 The activation weighs the onset envelope that the beat phase is read from (the PLL's comb); the
 tempo's autocorrelation reads the plain envelope, so the tempo prior does not depend on it.
@@ -33,6 +35,7 @@ from realtime.beats.tracker import (BAND_GROUPS, ONSET_MODEL, BeatTracker, Onset
                                     TempoEstimator, default_hop)
 
 SETS = ("dev", "gtzan", "valid", "train")
+HOLD_OUT = {"dev": ("dev",), "gtzan": ("gtzan",), "tang": ("valid", "train")}  # as train_tempo's
 CONTEXT = 8  # hops the activation reads (93 ms)
 HIDDEN = 24
 CROP = 1024  # hops per training crop (12 s)
@@ -157,6 +160,7 @@ def cross_validate(keyed: list[tuple[str, Clip]], parts: list[tuple], folds: int
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data", type=Path, default=shared_root(), help="shared data root (default ../shared)")
+    parser.add_argument("--hold-out", choices=sorted(HOLD_OUT), help="leave this set out of the training")
     parser.add_argument("--out", type=Path, default=ONSET_MODEL, help=f"where to write the model (default {ONSET_MODEL})")
     parser.add_argument("--steps", type=int, default=1500, help="Adam steps")
     parser.add_argument("--cross-validate", type=int, metavar="FOLDS",
@@ -174,13 +178,20 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{SET_NAMES[key]}: F {m['F']:.3f}, CMLt {m['CMLt']:.3f}, AMLt {m['AMLt']:.3f}, "
                   f"wrong tempo level {m['wrong_level']} of {m['clips']}, lock-on {m['lock_s_median']:.1f} s")
         return 0
-    model = fit(parts, args.steps)
+    left_out = HOLD_OUT.get(args.hold_out, ())
+    used = [p for (key, _), p in zip(keyed, parts) if key not in left_out]
+    if not used:
+        print(f"error: no clips left to train on without {args.hold_out}", file=sys.stderr)
+        return 2
+    model = fit(used, args.steps)
     model.update({"inputs": "per hop: log-mel rise (24 bands), mean-removed log-mel (24 bands)",
-                  "trained_on": {SET_NAMES[key]: sum(k == key for k, _ in keyed) for key in SETS},
-                  "hops": int(sum(len(p[1]) for p in parts)), "steps": args.steps,
-                  "command": "python -m realtime.beats.train_onsets"})
+                  "trained_on": {SET_NAMES[key]: sum(k == key for k, _ in keyed) for key in SETS
+                                 if key not in left_out},
+                  "hops": int(sum(len(p[1]) for p in used)), "steps": args.steps,
+                  "command": "python -m realtime.beats.train_onsets"
+                  + (f" --hold-out {args.hold_out}" if args.hold_out else "")})
     args.out.write_text(json.dumps(model) + "\n")
-    print(f"{model['hops']} hops from {len(keyed)} clips, final loss {model['final_loss']}; wrote {args.out}")
+    print(f"{model['hops']} hops from {len(used)} clips, final loss {model['final_loss']}; wrote {args.out}")
     return 0
 
 
