@@ -101,7 +101,8 @@ class BeatMeter:
         if beat_state is None or beat_state.bpm <= 0:
             return
         upcoming = beat_state.next_beat_sample
-        if self._next is not None and upcoming - self._next > 30.0 * self._sample_rate / beat_state.bpm:
+        half_period = 30.0 * self._sample_rate / beat_state.bpm  # samples
+        if self._next is not None and upcoming - self._next > half_period:  # a phase correction moves it less
             self._beat()
         self._next = upcoming
 
