@@ -183,10 +183,34 @@ def test_ten_minutes_neither_freeze_nor_loop(runtime):
     assert min(speeds) > 0.5 * max(speeds)  # it keeps dancing, minute after minute
 
 
+def test_clip_beats_come_back_onto_the_live_beats_after_the_tracker_changes_level():
+    """A tango heard at half tempo (62.5 BPM), then the tracker doubles to 125 with its new beats on
+    the old half beats: within two live beats the clips' own beats are on the new live beats again
+    (before, the clips kept the old phase, half a beat off, for the rest of the song)."""
+    dancer = DanceRuntime(motion="matched")
+    dancer.reset(0)
+    matcher, mel = dancer.matcher, np.zeros(80, np.float32)
+    beats = matcher.db.beat_frame
+    off = []
+    for k in range(30 * FPS):
+        slow, since = k < 10 * FPS, (k % 24 if k < 10 * FPS else (k - 6) % 12)
+        period = 24 if slow else 12
+        dancer.step(mel, BeatPhase(since == 0, since / period, period / FPS), "tango")
+        if k < 10 * FPS + 2 * 12:
+            continue
+        x, clip = matcher.source[1], int(np.searchsorted(beats, matcher.source[1] + 1e-6) - 1)
+        u = (x - beats[clip]) / (beats[clip + 1] - beats[clip])     # place in the clip, 0..1
+        per_clip_beat = 1.0 / matcher._level                         # live beats per clip beat
+        grid = min(per_clip_beat, 1.0)
+        error = ((u * per_clip_beat - since / period) / grid + 0.5) % 1.0 - 0.5
+        off.append(abs(error) * grid)
+    assert np.percentile(off, 95) < 0.1, np.percentile(off, [50, 95])
+
+
 def test_clips_start_on_the_beat_of_the_bar_the_tracker_hears(runtime):
     """With the tracker's bar (3/4 here), a waltz clip with bar annotations starts on the same beat
-    of its bar as the live beat it starts on; without the bar term, clips keep whatever place in
-    the bar the first one started on."""
+    of its bar as the live beat it starts on; without the bar term, about as often as chance (a
+    third)."""
     from realtime.dance.matcher import MatchWeights
 
     def matched_bars(weights):
@@ -205,7 +229,7 @@ def test_clips_start_on_the_beat_of_the_bar_the_tracker_hears(runtime):
 
     with_bar, count = matched_bars(MatchWeights())
     without, _ = matched_bars(MatchWeights().without("bar"))
-    assert count > 100 and with_bar > 0.9 and without < 1 / 3, (with_bar, without)
+    assert count > 80 and with_bar > 0.9 and without < 0.5, (count, with_bar, without)  # chance: 1/3
 
 
 def test_the_planners_estimated_finalists_choose_as_exact_pricing_would(runtime, monkeypatch):

@@ -3,8 +3,9 @@
 A clip is the stretch of a training dance from one of its beats to the next. The matcher plays it
 time-warped so that its beats land on the live tracker's beats: its cursor advances in beat units
 with the tracker's phase (a clip plays at 1/TEMPO_RANGE..TEMPO_RANGE of its captured speed, a
-metrical level of 1/2, 1 or 2 clip beats per live beat chosen per clip), and catches up with phase
-corrections at up to CATCH_UP x the nominal rate instead of jumping. When a clip ends (and at once
+metrical level of 1/2, 1 or 2 clip beats per live beat chosen per clip), and catches up whatever
+puts the clip's beats off the live beats (a phase correction, a change of level) at up to CATCH_UP
+x the nominal rate (or slows to half) instead of jumping. When a clip ends (and at once
 when a control changes) the next one is chosen by a cost whose terms are in `MatchWeights`:
 
 - continuity: the pose and velocity now against the candidate's start (feet, hands, root motion);
@@ -106,7 +107,6 @@ class MotionMatcher:
         self.clip: int | None = None        # the beat index whose clip plays
         self._level = 1.0
         self._u = 0.0                         # position in the clip, 0..1 (clip beats)
-        self._live = self._cursor = 0.0       # live beats heard / followed, cumulative
         self._phase: float | None = None
         self._run_frames = 0                  # frames of one training dance played straight
         self._out: np.ndarray | None = None
@@ -123,6 +123,23 @@ class MotionMatcher:
         t = x - i
         f = self.db.features
         return f[i] if t < 1e-6 else (1.0 - t) * f[i] + t * f[i + 1]
+
+    def _ahead(self, phase: float) -> float:
+        """Live beats the playing clip is ahead of the live `phase` (behind: < 0). Its beats belong
+        on the live beats (and, at 2 clip beats per live beat, on the half beats): after the
+        tracker changes level, or a clip is entered mid-way at another level, the clip's own phase
+        is off the live one until the cursor catches it up."""
+        per_clip_beat = 1.0 / self._level                  # live beats per clip beat
+        grid = min(per_clip_beat, 1.0)                    # where clip beats may fall, in live beats
+        return ((self._u * per_clip_beat - phase) / grid + 0.5) % 1.0 * grid - 0.5 * grid
+
+    @staticmethod
+    def _on_the_beat(level: float, phase: float, near: float) -> float:
+        """The place in a clip at `level` whose beats fall on the live beats now (nearest `near`):
+        where a newly chosen clip is entered, so no catch-up is left for after the switch."""
+        grid = min(level, 1.0)                      # aligned places repeat every `grid` of a clip
+        u = (phase * level) % grid
+        return u + grid * (round((near - u) / grid) % round(1.0 / grid))
 
     def _position(self, clip: int, u: float) -> float:
         return self._frames[clip] + u * (self._end[clip] - self._frames[clip])
@@ -265,12 +282,9 @@ class MotionMatcher:
             self._enter(clip, level, (phase * level) % 1.0, 1.0)
             self._decided_style, self._decided_energy = np.array(style, np.float64), energy
         else:
-            change = phase - self._phase  # unwrapped: a fall of over half a beat is the next beat
-            self._live += change + 1.0 if change < -0.5 else change
             self._phase = phase
-            nominal = 1.0 / (period_s * self.fps)
-            step = min(max(self._live - self._cursor, 0.5 * nominal), CATCH_UP * nominal)
-            self._cursor += step
+            nominal = 1.0 / (period_s * self.fps)  # live beats per frame; the step puts the clip
+            step = min(max(-self._ahead(phase), 0.5 * nominal), CATCH_UP * nominal)  # on the beat
             clip_frames = self._end[self.clip] - self._frames[self.clip]
             advance = step * self._level * clip_frames
             u = self._u + step * self._level
@@ -280,8 +294,10 @@ class MotionMatcher:
                 mid_clip = u < 1.0
                 self._u = min(u, 1.0)
                 clip, level = self._choose(style, energy, music, proposal, period_s, mid_clip)
-                self._enter(clip, level, u if mid_clip else (u - 1.0) * level / self._level,
-                            advance, mid_clip)
+                entry = u if mid_clip else (u - 1.0) * level / self._level
+                if clip != self._continuation(mid_clip):  # a switch: enter on the live beat
+                    entry = self._on_the_beat(level, phase, entry)
+                self._enter(clip, level, entry, advance, mid_clip)
                 self._decided_style, self._decided_energy = np.array(style, np.float64), energy
             else:
                 self._u = u
