@@ -3,10 +3,12 @@
 A clip is the stretch of a training dance from one of its beats to the next. The matcher plays it
 time-warped so that its beats land on the live tracker's beats: its cursor advances in beat units
 with the tracker's phase (a clip plays at 1/TEMPO_RANGE..TEMPO_RANGE of its captured speed, a
-metrical level of 1/2, 1 or 2 clip beats per live beat chosen per clip), and catches up whatever
-puts the clip's beats off the live beats (a phase correction, a change of level) at up to CATCH_UP
-x the nominal rate (or slows to half) instead of jumping. When a clip ends (and at once
-when a control changes) the next one is chosen by a cost whose terms are in `MatchWeights`:
+metrical level of 1/2, 1 or 2 clip beats per live beat chosen per clip), and catches up with phase
+corrections at up to CATCH_UP x the nominal rate instead of jumping; a switch, and a clip played at
+another level than the last, start at the place in the clip that puts its beats on the live beats
+(not where the last clip left off: after the tracker changed level that was half a beat off, for
+good). When a clip ends (and at once when a control changes) the next one is chosen by a cost
+whose terms are in `MatchWeights`:
 
 - continuity: the pose and velocity now against the candidate's start (feet, hands, root motion);
 - continuation: a bonus for playing on the clip that follows in the same dance (fewer switches);
@@ -107,6 +109,7 @@ class MotionMatcher:
         self.clip: int | None = None        # the beat index whose clip plays
         self._level = 1.0
         self._u = 0.0                         # position in the clip, 0..1 (clip beats)
+        self._live = self._cursor = 0.0       # live beats heard / followed, cumulative
         self._phase: float | None = None
         self._run_frames = 0                  # frames of one training dance played straight
         self._out: np.ndarray | None = None
@@ -123,15 +126,6 @@ class MotionMatcher:
         t = x - i
         f = self.db.features
         return f[i] if t < 1e-6 else (1.0 - t) * f[i] + t * f[i + 1]
-
-    def _ahead(self, phase: float) -> float:
-        """Live beats the playing clip is ahead of the live `phase` (behind: < 0). Its beats belong
-        on the live beats (and, at 2 clip beats per live beat, on the half beats): after the
-        tracker changes level, or a clip is entered mid-way at another level, the clip's own phase
-        is off the live one until the cursor catches it up."""
-        per_clip_beat = 1.0 / self._level                  # live beats per clip beat
-        grid = min(per_clip_beat, 1.0)                    # where clip beats may fall, in live beats
-        return ((self._u * per_clip_beat - phase) / grid + 0.5) % 1.0 * grid - 0.5 * grid
 
     @staticmethod
     def _on_the_beat(level: float, phase: float, near: float) -> float:
@@ -248,7 +242,8 @@ class MotionMatcher:
         if natural and mid_clip:
             self._u = u  # the clip playing won: nothing changes
             return
-        if self._out is not None and not natural:
+        if self._out is not None and not (natural and level == self._level):  # (at another level
+            # the continuation is entered on the live beat, not where the last clip left off)
             old_x = self._position(self.clip, min(self._u, 1.0))
             old_next = min(old_x + advance, float(self._dance_end[self.db.beat_dance[self.clip]] - 1))
             new_x = self._position(clip, u)
@@ -282,9 +277,12 @@ class MotionMatcher:
             self._enter(clip, level, (phase * level) % 1.0, 1.0)
             self._decided_style, self._decided_energy = np.array(style, np.float64), energy
         else:
+            change = phase - self._phase  # unwrapped: a fall of over half a beat is the next beat
+            self._live += change + 1.0 if change < -0.5 else change
             self._phase = phase
-            nominal = 1.0 / (period_s * self.fps)  # live beats per frame; the step puts the clip
-            step = min(max(-self._ahead(phase), 0.5 * nominal), CATCH_UP * nominal)  # on the beat
+            nominal = 1.0 / (period_s * self.fps)
+            step = min(max(self._live - self._cursor, 0.5 * nominal), CATCH_UP * nominal)
+            self._cursor += step
             clip_frames = self._end[self.clip] - self._frames[self.clip]
             advance = step * self._level * clip_frames
             u = self._u + step * self._level
@@ -295,8 +293,9 @@ class MotionMatcher:
                 self._u = min(u, 1.0)
                 clip, level = self._choose(style, energy, music, proposal, period_s, mid_clip)
                 entry = u if mid_clip else (u - 1.0) * level / self._level
-                if clip != self._continuation(mid_clip):  # a switch: enter on the live beat
-                    entry = self._on_the_beat(level, phase, entry)
+                if clip != self._continuation(mid_clip) or level != self._level:
+                    entry = self._on_the_beat(level, phase, entry)  # a switch, or a new level:
+                    self._cursor = self._live                       # enter on the live beat
                 self._enter(clip, level, entry, advance, mid_clip)
                 self._decided_style, self._decided_energy = np.array(style, np.float64), energy
             else:
