@@ -220,6 +220,21 @@ def summarise(per_clip: dict[str, dict], system: str) -> dict[str, float | int]:
     return mean
 
 
+def score_ours(clip: Clip, make: Callable[[int], BeatTracker] = BeatTracker) -> dict[str, float | str | int]:
+    """Our tracker's scores on one clip (the tracker built by `make`, as the trainers' held-out runs vary it)."""
+    downbeats = np.loadtxt(clip.downbeats, ndmin=1) if clip.downbeats else None
+    return score(np.loadtxt(clip.beats, ndmin=1), track_file(clip.audio, make), downbeats)
+
+
+def score_fold(clips: list[tuple[str, Clip]], fold: np.ndarray, held: int,
+               make: Callable[[int], BeatTracker], scored: dict[str, dict]) -> None:
+    """A cross-validation's round: each (set, clip) dealt to fold `held` scored by `make`'s tracker
+    into scored[set][clip name]."""
+    for (key, clip), f in zip(clips, fold):
+        if f == held:
+            scored.setdefault(key, {})[clip.name] = {"ours": score_ours(clip, make)}
+
+
 def evaluate_set(clips: list[Clip], with_aubio: bool = True, make: Callable[[int], BeatTracker] = BeatTracker,
                  peers: Path | None = None) -> dict:
     """Per-clip and mean scores for our tracker (and raw aubio, and any peer tracker's files)."""
@@ -227,8 +242,7 @@ def evaluate_set(clips: list[Clip], with_aubio: bool = True, make: Callable[[int
     peer_names = sorted({p.name.split(".")[-2] for p in peers.glob("*.beats")}) if peers else []
     for clip in clips:
         reference = np.loadtxt(clip.beats, ndmin=1)
-        downbeats = np.loadtxt(clip.downbeats, ndmin=1) if clip.downbeats else None
-        entry = {"ours": score(reference, track_file(clip.audio, make), downbeats)}
+        entry = {"ours": score_ours(clip, make)}
         if with_aubio:
             entry["aubio"] = score(reference, aubio_file(clip.audio), None)
         for name in peer_names:

@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from realtime.beats.evaluate import SET_NAMES, Clip, blocks, score, set_clips, shared_root, summarise, track_file
+from realtime.beats.evaluate import SET_NAMES, Clip, blocks, score_fold, set_clips, shared_root, summarise
 from realtime.beats.tracker import (BAND_GROUPS, ONSET_MODEL, BeatTracker, OnsetActivation, OnsetEnvelope,
                                     TempoEstimator, default_hop)
 
@@ -147,12 +147,7 @@ def cross_validate(keyed: list[tuple[str, Clip]], parts: list[tuple], folds: int
         onset = fit([p for p, f in zip(parts, fold) if f != held], steps)
         tempo = train_tempo.to_model(*train_tempo.fit([r for r, f in zip(rows, fold) if f != held], log_tempo, 0.01))
         make = functools.partial(BeatTracker, tempo_model=tempo, onset_model=onset)
-        for (key, clip), f in zip(keyed, fold):
-            if f == held:
-                reference = np.loadtxt(clip.beats, ndmin=1)
-                downbeats = np.loadtxt(clip.downbeats, ndmin=1) if clip.downbeats else None
-                scored.setdefault(key, {})[clip.name] = {"ours": score(reference, track_file(clip.audio, make),
-                                                                        downbeats)}
+        score_fold(keyed, fold, held, make, scored)
         print(f"fold {held + 1} of {folds} done", file=sys.stderr, flush=True)
     return {key: summarise(rows, "ours") for key, rows in scored.items()}
 

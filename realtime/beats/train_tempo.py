@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 from scipy.optimize import minimize
 
-from realtime.beats.evaluate import SET_NAMES, Clip, blocks, score, set_clips, shared_root, summarise, track_file
+from realtime.beats.evaluate import SET_NAMES, Clip, blocks, score_fold, set_clips, shared_root, summarise
 from realtime.beats.tracker import SOUND_LIMIT, TEMPO_MODEL, BeatTracker, TempoEstimator
 
 SETS = {"dev": ("dev",), "gtzan": ("gtzan",), "tang": ("valid", "train")}
@@ -149,12 +149,7 @@ def cross_validate(clips: list[tuple[str, Clip]], parts: list[tuple], log_tempo:
     for held in range(folds):
         model = to_model(*fit([p for p, f in zip(parts, fold) if f != held], log_tempo, l2))
         make = functools.partial(BeatTracker, tempo_model=model)
-        for (key, clip), f in zip(clips, fold):
-            if f == held:
-                reference = np.loadtxt(clip.beats, ndmin=1)
-                downbeats = np.loadtxt(clip.downbeats, ndmin=1) if clip.downbeats else None
-                scored.setdefault(key, {})[clip.name] = {"ours": score(reference, track_file(clip.audio, make),
-                                                                        downbeats)}
+        score_fold(clips, fold, held, make, scored)
     return {key: summarise(rows, "ours") for key, rows in scored.items()}
 
 
