@@ -143,6 +143,18 @@ def test_train_bars_learns_the_bar_of_an_accented_click_track(tmp_path: Path) ->
     assert np.all(np.min(np.abs(downbeats[:, None] - test_bars[None, :]), axis=1) < 0.05)
 
 
+def write_click_set(root: Path, rate: int) -> None:
+    """Two 30 s click tracks (90 and 140 BPM, 4/4) with their beats, laid out as beats-dev is."""
+    from test_beats_tracker import bar_track
+
+    folder = root / "data" / "beats-dev"
+    folder.mkdir(parents=True)
+    for bpm in (90.0, 140.0):
+        signal, _ = bar_track(4, bpm, 30.0, rate)
+        sf.write(folder / f"clicks_{bpm:.0f}.flac", signal, rate)
+        np.savetxt(folder / f"clicks_{bpm:.0f}.beats", np.arange(0.0, 30.0, 60.0 / bpm))
+
+
 def test_train_tempo_fits_a_prior_that_keeps_the_annotated_level(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     """The training command on a two-clip set (the layout of beats-dev) writes a model the tracker loads,
     which tracks a click track at its annotated tempo; a bad model is refused with one line."""
@@ -152,12 +164,7 @@ def test_train_tempo_fits_a_prior_that_keeps_the_annotated_level(tmp_path: Path,
     from realtime.beats.tracker import BeatTracker, load_tempo_model
 
     rate = 22050
-    folder = tmp_path / "data" / "beats-dev"
-    folder.mkdir(parents=True)
-    for bpm in (90.0, 140.0):
-        signal, _ = bar_track(4, bpm, 30.0, rate)
-        sf.write(folder / f"clicks_{bpm:.0f}.flac", signal, rate)
-        np.savetxt(folder / f"clicks_{bpm:.0f}.beats", np.arange(0.0, 30.0, 60.0 / bpm))
+    write_click_set(tmp_path, rate)
     out = tmp_path / "tempo.json"
     assert train_tempo.main(["--data", str(tmp_path), "--out", str(out)]) == 0
     model = load_tempo_model(out)
@@ -185,12 +192,7 @@ def test_train_onsets_fits_an_activation_that_marks_the_beats(tmp_path: Path, ca
     from realtime.beats.tracker import BeatTracker, OnsetEnvelope, default_hop, load_onset_model
 
     rate = 22050
-    folder = tmp_path / "data" / "beats-dev"
-    folder.mkdir(parents=True)
-    for bpm in (90.0, 140.0):
-        signal, _ = bar_track(4, bpm, 30.0, rate)
-        sf.write(folder / f"clicks_{bpm:.0f}.flac", signal, rate)
-        np.savetxt(folder / f"clicks_{bpm:.0f}.beats", np.arange(0.0, 30.0, 60.0 / bpm))
+    write_click_set(tmp_path, rate)
     out = tmp_path / "onsets.json"
     assert train_onsets.main(["--data", str(tmp_path), "--out", str(out), "--steps", "150"]) == 0
     model = load_onset_model(out)
