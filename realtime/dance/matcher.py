@@ -4,7 +4,9 @@ A clip is the stretch of a training dance from one of its beats to the next. The
 time-warped so that its beats land on the live tracker's beats: its cursor advances in beat units
 with the tracker's phase (a clip plays at 1/TEMPO_RANGE..TEMPO_RANGE of its captured speed, a
 metrical level of 1/2, 1 or 2 clip beats per live beat chosen per clip), and catches up with phase
-corrections at up to CATCH_UP x the nominal rate instead of jumping; a switch, and a clip played at
+corrections a quarter at a time, at 1/2..CATCH_UP x the nominal rate and never faster than
+MAX_SPEED x the capture, instead of jumping (a rate that jumps, or a level-2 clip chased at 5x, shows
+as a spike of acceleration: it grows with the speed squared); a switch, and a clip played at
 another level than the last, start at the place in the clip that puts its beats on the live beats
 (not where the last clip left off: after the tracker changed level that was half a beat off, for
 good). When a clip ends (and at once when a control changes) the next one is chosen by a cost
@@ -44,6 +46,8 @@ POSE_DIMS = FEATURES - 3      # link directions + height: what the planner's pro
 TEMPO_RANGE = 1.35            # a clip plays at 0.74..1.35 x its captured speed
 LEVELS = (0.5, 1.0, 2.0)      # clip beats per live beat
 CATCH_UP = 2.5                # the cursor moves at most this x (and at least 1/2 x) the nominal rate
+CATCH_UP_FRAMES = 4.0         # a phase correction is caught up geometrically, 1/4 of it per frame
+MAX_SPEED = 1.6               # and never by playing the capture faster than this (acceleration ~ speed^2)
 REUSE_WINDOW_S = 60.0
 MAX_VERBATIM_S = 8.0
 DUPLICATE_Z = 0.1             # beat poses this close (mean |z|) are the same captured motion
@@ -281,9 +285,11 @@ class MotionMatcher:
             self._live += change + 1.0 if change < -0.5 else change
             self._phase = phase
             nominal = 1.0 / (period_s * self.fps)
-            step = min(max(self._live - self._cursor, 0.5 * nominal), CATCH_UP * nominal)
-            self._cursor += step
             clip_frames = self._end[self.clip] - self._frames[self.clip]
+            fastest = max(min(CATCH_UP * nominal, MAX_SPEED / (self._level * clip_frames)), nominal)
+            step = nominal + (self._live - self._cursor - nominal) / CATCH_UP_FRAMES
+            step = min(max(step, 0.5 * nominal), fastest)
+            self._cursor += step
             advance = step * self._level * clip_frames
             u = self._u + step * self._level
             changed = np.abs(np.asarray(style) - self._decided_style).sum() > 0.2 or \
