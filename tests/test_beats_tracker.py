@@ -211,6 +211,7 @@ def test_meter_and_downbeats_of_an_accented_click_track(meter: int, bpm: float, 
     states = run(BeatTracker(sample_rate), signal)
     late = [s for s in states if s.sample > 15.0 * sample_rate]
     assert all(s.meter == meter for s in late)
+    assert all((s.meter_contrast > 0) == (meter == 3) for s in late)  # the evidence the style recogniser reads
     assert all(1 <= s.bar_position <= s.meter for s in states)
     downbeats = np.asarray([s.beat_sample / sample_rate for s in late if s.downbeat])
     downbeats = downbeats[downbeats < 29.9]  # the grid runs on to the end of the sound

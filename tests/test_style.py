@@ -171,6 +171,17 @@ def test_model_is_checked_on_load(tmp_path: Path) -> None:
         StyleModel.load(tmp_path / "absent.npz", config, StyleFeatures(config))
 
 
+def test_model_scores_by_the_stage_of_the_song_heard() -> None:
+    """The early stage until `until_s[0]` seconds heard, then the late one; one vector or many."""
+    features = np.ones((2, 3))
+    weights = np.zeros((2, 3, 4))
+    bias = np.array([[2.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 2.0]])
+    model = StyleModel(STYLES, np.array([20.0, np.inf]), np.zeros((2, 3)), np.ones((2, 3)), weights, bias)
+    early, late = model.predict(features[0], 19.9), model.predict(features[0], 20.0)
+    assert early.argmax() == 0 and late.argmax() == 3 and np.isclose(early.sum(), 1.0)
+    np.testing.assert_allclose(model.predict(features, np.array([5.0, 300.0])), [early, late])
+
+
 def test_cli_prints_once_a_second(groove_file: Path) -> None:
     result = subprocess.run([sys.executable, "-m", "realtime.style", str(groove_file)], cwd=REPO,
                             capture_output=True, text=True, check=True)
@@ -229,7 +240,7 @@ def test_given_style_overrides_and_none_means_auto(groove_file: Path) -> None:
 def test_valid_songs_decided_within_10_s() -> None:
     """The held-out valid songs, streamed as live: each decided (a style, not the blend) within
     10 s of music. Right 15 s in: 2 of the 5, W_10 and W_24 (the goal is 5; docs/style.md: C_6 is
-    heard as a tango until 24 s, T_2 as a waltz until 22 s, R_9 as a waltz until 83 s); 30 s in: 4
+    heard as a tango until 25 s, T_2 as a waltz until 22 s, R_9 as a waltz until 76 s); 30 s in: 4
     of the 5."""
     root = shared_path("data", "tang2018")
     with open(root / "manifest.csv", newline="") as handle:

@@ -73,6 +73,9 @@ class BeatState:
     downbeat: bool = False  # the beat that fired in this hop is beat 1 of a bar
     bar_position: int = 1  # 1..meter: the beat in the bar of the latest beat
     meter: int = 4  # beats per bar (3 or 4)
+    # how much more the heaviest bar slot stands out under 3 than under 4 (the meter's evidence; the
+    # style recogniser reads it: waltz against rumba, docs/style.md)
+    meter_contrast: float = 0.0
 
 
 def default_hop(sample_rate: int) -> int:
@@ -484,6 +487,7 @@ class BarTracker:
         self.position = 1
         self.context: np.ndarray | None = None  # the last scored beat's inputs, and its sample
         self.scored_at = 0
+        self.contrast = 0.0  # the heaviest slot's lead over the slots' mean, under 3 less under 4
 
     def process(self, features: np.ndarray, at: int) -> tuple[int, int]:
         """Take the raw features of the beat before last (at sample ``at``); returns (bar position,
@@ -520,6 +524,7 @@ class BarTracker:
             if slots[heaviest] > slots[self._first[meter]] + self._slot_margin:
                 self._first[meter] = heaviest
             contrast[meter] = slots[self._first[meter]] - sum(slots) / meter
+        self.contrast = contrast[3] - contrast[4]
         other = 3 if self.meter == 4 else 4
         if contrast[other] > contrast[self.meter] + self._meter_margin:
             self.meter = other
@@ -702,7 +707,7 @@ class BeatTracker:
         bpm = 60.0 * self.sample_rate / period
         position = self.bars.position
         return BeatState(now, fired, beat_sample, bpm, confidence, next_beat, phase,
-                         fired and position == 1, position, self.bars.meter)
+                         fired and position == 1, position, self.bars.meter, self.bars.contrast)
 
     def _keep_features(self, features: np.ndarray) -> None:
         """Store a batch's per-hop bar features in the ring, at the frames its hops will have."""

@@ -18,7 +18,9 @@ From the engine's own log-mel frames (`realtime.mel.StreamingMel`) and the beat 
 * meter (`BeatMeter`, per tracker beat): 3/4 against 4/4 from the beat-synchronous spectrum
   (a beat sounds like the beats 3 and 6 before it in a waltz, 4 and 8 in the rest) and from where
   the bass onsets fall in a bar of 3 against a bar of 4 — the waltzes (80-88 BPM) sit among the
-  rumbas' tempi, and the tracker's own meter is still at 4 on most waltz beats of the first 8 s.
+  rumbas' tempi, and the tracker's own meter is still at 4 on most waltz beats of the first 8 s;
+  and the tracker's own evidence for it (`BeatState.meter_contrast`: how much more its heaviest
+  bar slot of downbeat scores stands out under 3 than under 4), as it stands at the decision.
 
 The spread of the spectral shape, the flux per band group, the flux per quarter of the beat, the
 unfolded tempo, the beat tracker's meter (how often `BeatState.meter` says 3/4; in a song's first
@@ -177,7 +179,7 @@ class StyleFeatures:
                       + ["tempo_octave_cos", "tempo_octave_sin", "tempo_confidence"]
                       + [f"acf_{k}_frames" for k in range(1, self._short + 1)]
                       + [f"timbre_{g}" for g in range(TIMBRE_GROUPS)]
-                      + ["meter_spectral", "meter_bass"])
+                      + ["meter_spectral", "meter_bass", "meter_slots"])
         self.reset()
 
     @property
@@ -190,6 +192,7 @@ class StyleFeatures:
         self._silent = 0
         self._previous: np.ndarray | None = None
         self._tempo = [0.0, 0.0, 0.0]  # running means: the tempo's octave cos and sin, confidence
+        self._meter_contrast = 0.0  # the tracker's, at the newest state
         self._flux_mean = 0.0
         self._means[:] = 0.0
         self._ring[:] = 0.0
@@ -216,6 +219,7 @@ class StyleFeatures:
         self.frames += 1
         alpha = max(1.0 / self.frames, self._min_alpha)
         bpm = float(beat_state.bpm) if beat_state is not None else 0.0
+        self._meter_contrast = float(beat_state.meter_contrast) if beat_state is not None else 0.0
         if bpm > 0:
             turn = 2.0 * math.pi * math.log2(bpm / 120.0)
             sample = (math.cos(turn), math.sin(turn), float(beat_state.confidence))
@@ -257,7 +261,8 @@ class StyleFeatures:
         out[fixed + beats:tempo] = self._tempo
         timbre = tempo + short
         out[timbre:timbre + TIMBRE_GROUPS] = self._mel_mean @ self._timbre_matrix
-        out[timbre + TIMBRE_GROUPS:] = self.meter.vector()
+        out[timbre + TIMBRE_GROUPS:-1] = self.meter.vector()
+        out[-1] = self._meter_contrast
         return out
 
     def describe(self) -> dict:

@@ -26,30 +26,40 @@ class StyleModelError(RuntimeError):
 
 
 class StyleModel:
-    """Linear class scores on standardised features and their softmax, plain numpy (a 77 x 4
-    product; `models/train_style.py` fits them by a linear discriminant analysis)."""
+    """Linear class scores on standardised features and their softmax, plain numpy: one 78 x 4
+    product per decision (`models/train_style.py` fits them by a linear discriminant analysis).
 
-    def __init__(self, styles: tuple[str, ...], mean: np.ndarray, scale: np.ndarray, weights: np.ndarray,
-                 bias: np.ndarray, meta: dict | None = None) -> None:
+    In stages by how much of the song is heard: stage k scores while under `until_s[k]` seconds
+    are heard (the last stage's is inf). The features of a song's first seconds are a short
+    summary and those later forget over 15 s, so an early model (fitted on songs' openings) and
+    a late one (fitted on whole songs) each fit their part better than one model for both
+    (docs/style.md)."""
+
+    def __init__(self, styles: tuple[str, ...], until_s: np.ndarray, mean: np.ndarray, scale: np.ndarray,
+                 weights: np.ndarray, bias: np.ndarray, meta: dict | None = None) -> None:
+        """`until_s` [stages] (increasing, the last inf); `mean`, `scale` [stages, F];
+        `weights` [stages, F, styles]; `bias` [stages, styles]."""
         self.styles = tuple(styles)
-        self.mean, self.scale, self.weights, self.bias = mean, scale, weights, bias
+        self.until_s, self.mean, self.scale, self.weights, self.bias = until_s, mean, scale, weights, bias
         self.meta = meta or {}
         # standardisation folded into the product: one matmul per decision
-        self._w = weights / scale[:, None]
-        self._b = bias - (mean / scale) @ weights
+        self._w = weights / scale[:, :, None]
+        self._b = bias - np.einsum("sf,sfk->sk", mean / scale, weights)
 
-    def logits(self, features: np.ndarray) -> np.ndarray:
-        return features @ self._w + self._b
-
-    def predict(self, features: np.ndarray) -> np.ndarray:
-        """Class probabilities [.., n_styles] in `styles` order."""
-        z = self.logits(features)
+    def predict(self, features: np.ndarray, heard_s: float | np.ndarray) -> np.ndarray:
+        """Class probabilities [.., n_styles] in `styles` order of features [.., F] with `heard_s`
+        seconds of the song heard (a number, or one per row)."""
+        stage = np.searchsorted(self.until_s, heard_s, side="right")
+        if np.ndim(stage) == 0:
+            z = features @ self._w[stage] + self._b[stage]
+        else:
+            z = np.einsum("nf,nfk->nk", features, self._w[stage]) + self._b[stage]
         z = np.exp(z - z.max(axis=-1, keepdims=True))
         return z / z.sum(axis=-1, keepdims=True)
 
     def save(self, path: Path, meta: dict) -> None:
         """Write the weights (.npz) and their description (.json with the .npz's sha256)."""
-        np.savez(path, mean=self.mean, scale=self.scale, weights=self.weights, bias=self.bias)
+        np.savez(path, until_s=self.until_s, mean=self.mean, scale=self.scale, weights=self.weights, bias=self.bias)
         digest = hashlib.sha256(path.read_bytes()).hexdigest()
         full = {"format": FORMAT, "styles": list(self.styles), **meta, "npz_sha256": digest}
         path.with_suffix(".json").write_text(json.dumps(full, indent=1) + "\n")
@@ -76,7 +86,7 @@ class StyleModel:
                 raise StyleModelError(f"style model {path.name} was trained with other {label} parameters "
                                       f"than this run uses ({json_path.name} '{label}' differs)")
         with np.load(path, allow_pickle=False) as arrays:
-            parts = [np.asarray(arrays[k], np.float64) for k in ("mean", "scale", "weights", "bias")]
+            parts = [np.asarray(arrays[k], np.float64) for k in ("until_s", "mean", "scale", "weights", "bias")]
         return cls(tuple(meta["styles"]), *parts, meta=meta)
 
 
@@ -170,7 +180,8 @@ class StyleRecogniser:
         """One video frame. `beat_state`: the tracker's newest state (bpm, confidence) or None.
         The same read-only array comes back until the weights move."""
         vector = self.features.process(mel_frame, beat_state)
-        weights = self.glide.process(None if vector is None else self.model.predict(vector))
+        weights = self.glide.process(None if vector is None
+                                     else self.model.predict(vector, self.features.frames / self.features.fps))
         if weights is not self._seen:
             self._seen = weights
             self._weights = weights[self._order].astype(np.float32)
