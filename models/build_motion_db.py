@@ -16,10 +16,11 @@ import numpy as np
 
 from models.data import (FPS, STYLES, DataMissing, data_hash, fit_skeleton, git_revision, load_dances,
                          normalisation, read_manifest, resolve_data_dir)
+from models.metrics import motion_beats
 from realtime.dance.motion_db import (DEFAULT_DATABASE, FEATURE_DIMS, MATCH_FEATURES, MotionDatabase,
-                                      MusicSummary, body_joints, foot_contacts, future_trajectory, grounded,
-                                      match_vector)
-from realtime.pose import heading
+                                      MusicSummary, beat_hits, body_joints, foot_contacts, future_trajectory,
+                                      grounded, match_vector)
+from realtime.pose import decode, heading
 
 
 # Captured feet already hold the floor: the pin only catches what warping and switching loosen,
@@ -46,7 +47,7 @@ def build(root: Path, ids: list[str] | None = None) -> MotionDatabase:
     pose_mean, pose_std, _, _ = normalisation(train)
     features, contacts, trajectory, dance_of_frame = [], [], [], []
     beats: dict[str, list] = {k: [] for k in ("frame", "dance", "style", "period", "match", "music",
-                                               "speed", "next_pose", "has_next", "bar")}
+                                               "speed", "next_pose", "has_next", "bar", "hit")}
     meters = {row["id"]: int(row["beats_per_bar"]) for row in read_manifest(root)}
     offset = 0
     for index, dance in enumerate(train):
@@ -65,6 +66,7 @@ def build(root: Path, ids: list[str] | None = None) -> MotionDatabase:
         kept = (dance.beats * FPS >= 1) & (dance.beats * FPS <= frames - 2)
         positions = dance.beats[kept] * FPS
         bars = bar_positions(dance.beats, root / "downbeats" / f"{dance.id}.txt", meters[dance.id])[kept]
+        beats["hit"].extend(beat_hits(positions, motion_beats(decode(dance.features, skeleton), FPS)))
         for k, position in enumerate(positions):
             at = int(round(position))
             nxt = positions[k + 1] if k + 1 < len(positions) else None
@@ -111,6 +113,7 @@ def build(root: Path, ids: list[str] | None = None) -> MotionDatabase:
         beat_frame=np.asarray(beats["frame"], np.float64), beat_dance=np.asarray(beats["dance"], np.int16),
         beat_style=style.astype(np.int8), beat_period=np.asarray(beats["period"], np.float32),
         beat_match=match, beat_music=music, beat_energy=energy.astype(np.float32),
+        beat_hit=np.asarray(beats["hit"], np.float32),
         beat_next_pose=np.asarray(beats["next_pose"], np.float32),
         has_next=np.asarray(beats["has_next"], bool), beat_bar=np.asarray(beats["bar"], np.int8),
         pose_mean=pose_mean.astype(np.float32), pose_std=pose_std.astype(np.float32),

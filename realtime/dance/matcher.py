@@ -21,6 +21,8 @@ whose terms are in `MatchWeights`:
 - bar: a clip that starts on another beat of the bar than the live beat it starts on (where the
   tracker knows the bar and the training dance has bar annotations);
 - energy: the energy control prefers livelier (> 1) or calmer (< 1) clips;
+- beat: a clip whose captured dance does not stop on its beats (much of it does not: a dancer hits
+  the beat by slowing into it; `beat_hit` in the database);
 - jitter: a seeded tie-breaker, so seeds dance differently.
 
 The natural continuation of the clip playing is a candidate like any other (it usually wins on
@@ -68,6 +70,7 @@ class MatchWeights:
     tempo: float = 2.0
     bar: float = 1.0
     energy: float = 0.5
+    beat: float = 1.0
     jitter: float = 0.1
 
     def without(self, *names: str) -> "MatchWeights":
@@ -152,9 +155,12 @@ class MotionMatcher:
     # -- choosing ---------------------------------------------------------------------------------
     def costs(self, style: np.ndarray, energy: float, music: np.ndarray | None,
               proposal: np.ndarray | None, period_s: float,
-              natural: int | None = None, bar: int = 0) -> tuple[np.ndarray, np.ndarray]:
+              natural: int | None = None, bar: int = 0,
+              at_a_beat: bool = True) -> tuple[np.ndarray, np.ndarray]:
         """Cost of every clip (inf = not allowed) and the metrical level each would play at;
-        `natural`, the clip that plays on without a switch, is exempt from the reuse window.
+        `natural`, the clip that plays on without a switch, is exempt from the reuse window; a
+        choice mid-beat (a control changed: `at_a_beat` False) is not priced on the beat term, as
+        there continuity comes first.
 
         The terms are priced only for the clips allowed (tempo in range, not played lately, of a
         style with at least half the leading weight, whose style term could not be outbid
@@ -192,6 +198,8 @@ class MotionMatcher:
             cost += w.bar * ((beat_bar > 0) & (beat_bar != bar) & (level[idx] == 0.0))
         if w.energy and energy != 1.0:
             cost -= w.energy * (energy - 1.0) * self.db.beat_energy[idx]
+        if w.beat and at_a_beat:
+            cost += w.beat * (1.0 - self.db.beat_hit[idx])
         if w.jitter:
             cost += w.jitter * self._rng.random(len(idx))
         if w.planner and proposal is not None and np.isfinite(proposal).all():  # the dearest
@@ -221,7 +229,7 @@ class MotionMatcher:
         if self._bar and self._meter:  # the live beat the clip starts on: the last, or the one due
             bar = self._bar if mid_clip or self._phase < 0.5 else self._bar % self._meter + 1
         cost, levels = self.costs(style, energy, music, proposal, period_s,
-                                  natural if mid_clip else None, bar)
+                                  natural if mid_clip else None, bar, not mid_clip)
         if natural is not None:
             cost[natural] -= self.weights.continuation
         if natural is not None and self._run_frames >= (MAX_VERBATIM_S - 2 * period_s) * self.fps:
@@ -248,12 +256,14 @@ class MotionMatcher:
             return
         if self._out is not None and not (natural and level == self._level):  # (at another level
             # the continuation is entered on the live beat, not where the last clip left off)
-            old_x = self._position(self.clip, min(self._u, 1.0))
-            old_next = min(old_x + advance, float(self._dance_end[self.db.beat_dance[self.clip]] - 1))
+            # the old motion where it is this frame (self._u: this frame's place, past the clip's
+            # end into its dance if it ran out) and a frame before, against the new one's start
+            old_x = min(self._position(self.clip, self._u),
+                        float(self._dance_end[self.db.beat_dance[self.clip]] - 1))
             new_x = self._position(clip, u)
             new_next = min(new_x + advance, float(self._dance_end[self.db.beat_dance[clip]] - 1))
-            old, new = self._shown(old_next, advance), self._shown(new_x, advance)
-            self._offset.switch(old, new, old - self._shown(old_x, advance),
+            old, new = self._shown(old_x, advance), self._shown(new_x, advance)
+            self._offset.switch(old, new, old - self._shown(max(old_x - advance, 0.0), advance),
                                 self._shown(new_next, advance) - new)
             self.switches += 1
         playing_on = self._continuation(mid_clip)
@@ -294,9 +304,10 @@ class MotionMatcher:
             u = self._u + step * self._level
             changed = np.abs(np.asarray(style) - self._decided_style).sum() > 0.2 or \
                 abs(energy - self._decided_energy) > 0.1
-            if u >= 1.0 or changed:
-                mid_clip = u < 1.0
-                self._u = min(u, 1.0)
+            ended = u >= 1.0 - 1e-9  # (a beat of steps summed in floating point falls short by a hair)
+            if ended or changed:
+                mid_clip = not ended
+                self._u = u
                 clip, level = self._choose(style, energy, music, proposal, period_s, mid_clip)
                 entry = u if mid_clip else (u - 1.0) * level / self._level
                 if clip != self._continuation(mid_clip) or level != self._level:

@@ -5,7 +5,8 @@ the runtime with numpy only. Per frame: the pose features of realtime.pose (head
 unit vectors, pelvis height, root velocity and turn: what playback feeds forward kinematics), foot
 contacts and the root's future trajectory. Per beat of the dataset's beat files (a clip runs from
 one beat to the next): where it lies, its dance and style, its tempo, its matching features, the
-music heard up to it, its liveliness and the pose at the next beat (what the planner proposes).
+music heard up to it, its liveliness, how squarely the dance it starts stops on the beat, and the
+pose at the next beat (what the planner proposes).
 
 The functions here are the one definition of every matching feature, used by the builder on the
 data and by the matcher on the live pose, in the spirit of orangeduck's Motion-Matching: each
@@ -34,6 +35,8 @@ HANDS = (6, 10)            # L_hand, R_hand
 TRAJECTORY_FRAMES = (10, 20, 30)  # the root's future, 0.4 / 0.8 / 1.2 s ahead at 25 fps
 CONTACT_HEIGHT = 0.10      # a foot is on the floor when its toe is this low (m) ...
 CONTACT_SPEED = 0.02       # ... and moves less than this per frame (m)
+HIT_SIGMA = 1.5            # frames: how near a beat the motion's speed minimum must fall to hit it
+HIT_BEATS = 8              # a clip's hit is that of the stretch it starts (its continuations play on)
 
 
 class MotionDatabaseError(RuntimeError):
@@ -131,6 +134,20 @@ def future_trajectory(positions: np.ndarray, headings: np.ndarray) -> np.ndarray
     return out
 
 
+def beat_hits(beat_frames: np.ndarray, speed_minima: np.ndarray) -> np.ndarray:
+    """Per beat of one dance (frames), how squarely its captured motion stops on the beats: the
+    mean over the beat and the next HIT_BEATS - 1 of exp(-d^2 / 2 HIT_SIGMA^2), d = the frames from a
+    beat to the nearest local minimum of joint speed (`speed_minima`, models.metrics.motion_beats:
+    what BAS reads). Dancers hit the beat by slowing into it; much of the captured dance does not."""
+    if not len(speed_minima):
+        return np.zeros(len(beat_frames), np.float32)
+    distance = np.abs(np.asarray(beat_frames, np.float64)[:, None] - speed_minima[None]).min(1)
+    total = np.r_[0.0, np.cumsum(np.exp(-distance ** 2 / (2.0 * HIT_SIGMA ** 2)))]
+    start = np.arange(len(beat_frames))
+    end = np.minimum(start + HIT_BEATS, len(beat_frames))
+    return ((total[end] - total[start]) / (end - start)).astype(np.float32)
+
+
 class MusicSummary:
     """What the music has sounded like lately, per video frame: the log-mel level of 8 band groups
     and its rise (onset activity) per group, each smoothed over about 2 s. Causal; the builder runs
@@ -180,6 +197,7 @@ class MotionDatabase:
     beat_match: np.ndarray      # [B, 28] raw matching vector at the beat frame
     beat_music: np.ndarray      # [B, 16] MusicSummary at the beat frame
     beat_energy: np.ndarray     # [B] z-scored (within style) limb speed over the clip
+    beat_hit: np.ndarray        # [B] 0..1: how squarely the stretch from this beat stops on its beats
     beat_next_pose: np.ndarray  # [B, 64] features at the next beat
     has_next: np.ndarray        # [B] bool: the next beat is in the same dance
     beat_bar: np.ndarray        # [B] 1..meter: the beat's place in its bar (0: the dance has no bars)
@@ -190,7 +208,7 @@ class MotionDatabase:
     music_std: np.ndarray       # [16]
 
     ARRAYS = ("features", "contacts", "trajectory", "dance_of_frame", "beat_frame", "beat_dance",
-              "beat_style", "beat_period", "beat_match", "beat_music", "beat_energy",
+              "beat_style", "beat_period", "beat_match", "beat_music", "beat_energy", "beat_hit",
               "beat_next_pose", "has_next", "beat_bar", "pose_mean", "pose_std", "match_scale", "music_mean",
               "music_std")
 
