@@ -112,9 +112,10 @@ def lda(songs: list[Song], shrinkage: float, within_s: float,
     return mean, scale, weights, bias
 
 
-def replay(model: StyleModel, song: Song) -> dict:
-    """The song through the live decision (model + StyleGlide), frame by frame: what the show picks."""
-    glide = StyleGlide(len(STYLES), FPS)
+def replay(model: StyleModel, song: Song, every: int) -> dict:
+    """The song through the live decision (model + StyleGlide, a vector every `every` frames),
+    frame by frame: what the show picks."""
+    glide = StyleGlide(len(STYLES), FPS, every)
     probabilities = (dict(zip(song.due.tolist(), model.predict(song.vectors, song.heard)))
                      if len(song.due) else {})
     truth = STYLES.index(song.style)
@@ -154,10 +155,10 @@ def same_song(song_id: str) -> set[str]:
     return next((set(group) for group in SHARED_SONGS if song_id in group), {song_id})
 
 
-def cross_validate(songs: list[Song], shrinkage: float, switch_s: float) -> list[dict]:
+def cross_validate(songs: list[Song], shrinkage: float, switch_s: float, every: int) -> list[dict]:
     """Leave one song out: each dance is judged by a model fitted on the dances to other songs."""
-    return [replay(fit([other for other in songs if other.id not in same_song(song.id)], shrinkage, switch_s), song)
-            for song in songs]
+    return [replay(fit([other for other in songs if other.id not in same_song(song.id)], shrinkage, switch_s),
+                   song, every) for song in songs]
 
 
 def ranking(summary: dict) -> tuple:
@@ -199,13 +200,13 @@ def main(argv: list[str] | None = None) -> int:
             for switch in ([args.switch] if args.switch is not None else SWITCH_GRID_S)]
     cv = {}
     for shrinkage, switch in grid:
-        per_song = cross_validate(train, shrinkage, switch)
+        per_song = cross_validate(train, shrinkage, switch, description["every_frames"])
         cv[shrinkage, switch] = summarise(per_song), per_song
         print(f"shrinkage {shrinkage:g}, switch {switch:g} s: cross-validation {cv[shrinkage, switch][0]}",
               file=sys.stderr)
     best = max(grid, key=lambda k: ranking(cv[k][0]))
     model = fit(train, *best)
-    valid_rows = [replay(model, song) for song in valid]
+    valid_rows = [replay(model, song, description["every_frames"]) for song in valid]
     meta = {"mel": config.describe(), "features": description,
             "classifier": "linear discriminant analysis (pooled covariance shrunk towards the identity), "
                           "an early and a whole-song stage",

@@ -50,6 +50,22 @@ def test_glide_starts_even_ignores_a_flicker_and_never_jumps() -> None:
     assert 500 + 2 * FPS < switch < 500 + 5 * FPS  # held for 2 s, then the glide: a few seconds
 
 
+def test_glide_times_are_seconds_however_often_probabilities_come() -> None:
+    """Probabilities every 5 frames (the recogniser's decisions) smooth, hold and switch on the
+    same clock as probabilities every frame."""
+    tango, waltz = np.array([0.05, 0.05, 0.85, 0.05]), np.array([0.05, 0.05, 0.05, 0.85])
+    plan = [tango] * 250 + [waltz] * 250
+    switches = []
+    for every in (1, 5):
+        glide = StyleGlide(4, FPS, every=every)
+        history = np.array([glide.process(p if k % every == 0 else None).copy() for k, p in enumerate(plan)])
+        chosen = int(np.argmax(history[:, 2] > 0.5))
+        switches.append((chosen, 250 + int(np.argmax(history[250:, 3] > 0.5))))
+    (chosen_1, switch_1), (chosen_5, switch_5) = switches
+    assert abs(chosen_1 - chosen_5) <= 5 and abs(switch_1 - switch_5) <= 5, switches
+    assert switch_1 - 250 < 6 * FPS  # smoothed 3 s, held 1.5 s, then the glide's 1 s to half
+
+
 def test_glide_without_new_probabilities_holds() -> None:
     glide = StyleGlide(4, FPS)
     for _ in range(200):
@@ -239,9 +255,8 @@ def test_given_style_overrides_and_none_means_auto(groove_file: Path) -> None:
 
 def test_valid_songs_decided_within_10_s() -> None:
     """The held-out valid songs, streamed as live: each decided (a style, not the blend) within
-    10 s of music. Right 15 s in: 2 of the 5, W_10 and W_24 (the goal is 5; docs/style.md: C_6 is
-    heard as a tango until 25 s, T_2 as a waltz until 22 s, R_9 as a waltz until 76 s); 30 s in: 4
-    of the 5."""
+    10 s of music. Right 15 s in: 3 of the 5, T_2, W_10 and W_24 (the goal is 5; docs/style.md: C_6
+    is heard as a tango until 15.6 s, R_9 as a waltz until 66 s); 30 s in: 4 of the 5."""
     root = shared_path("data", "tang2018")
     with open(root / "manifest.csv", newline="") as handle:
         rows = [row for row in csv.DictReader(handle) if row["split"] == "valid"]
@@ -256,4 +271,4 @@ def test_valid_songs_decided_within_10_s() -> None:
                 if k == 15 * FPS:
                     at_15.append(recogniser.style == row["style"])
         at_30.append(recogniser.style == row["style"])
-    assert len(rows) == 5 and sum(at_15) >= 2 and sum(at_30) >= 4, (at_15, at_30)
+    assert len(rows) == 5 and sum(at_15) >= 3 and sum(at_30) >= 4, (at_15, at_30)

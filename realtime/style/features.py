@@ -144,7 +144,7 @@ class StyleFeatures:
     def __init__(self, mel_config: MelConfig, memory_s: float = 15.0, silence_level: float = -10.0,
                  silence_reset_s: float = 3.0, every_s: float = 0.2, min_s: float = 3.0) -> None:
         self.fps = mel_config.fps
-        self._every = max(1, round(every_s * self.fps))
+        self.every = max(1, round(every_s * self.fps))  # frames between feature vectors
         self._min_frames = round(min_s * self.fps)
         self._min_alpha = 1.0 / (memory_s * self.fps)
         self._silence_level = silence_level
@@ -236,7 +236,7 @@ class StyleFeatures:
         self._means *= 1.0 - alpha
         self._means += self._sample
         self._at = (at - 1) % lags
-        if self.frames % self._every or self.frames < self._min_frames:
+        if self.frames % self.every or self.frames < self._min_frames:
             return None
         return self.vector(bpm)
 
@@ -273,4 +273,4 @@ class StyleFeatures:
                 "meter_memory_beats": METER_MEMORY_BEATS, "slot_decay": SLOT_DECAY,
                 "memory_s": 1.0 / (self._min_alpha * self.fps),
                 "silence_level": self._silence_level, "silence_reset_s": self._silence_frames / self.fps,
-                "every_frames": self._every, "min_frames": self._min_frames, "names": self.names}
+                "every_frames": self.every, "min_frames": self._min_frames, "names": self.names}

@@ -93,21 +93,25 @@ class StyleModel:
 class StyleGlide:
     """Probabilities in, smooth blend weights out: no flicker, no jumps.
 
-    Probabilities are smoothed (`smooth_s`); the first style whose smoothed probability reaches
-    `confident` is chosen (until then: the even blend), or the likeliest once probabilities have
-    come for `decide_s` (a dancer must commit); another takes over only when it leads by
-    `switch_margin` for `hold_s`. The weights move towards the choice along a straight line, at
-    most 1 / (`glide_s` x fps) per frame for any weight, so a full switch takes `glide_s`.
+    Probabilities, which come every `every` frames, are smoothed (`smooth_s`); the first style
+    whose smoothed probability reaches `confident` is chosen (until then: the even blend), or the
+    likeliest once probabilities have come for `decide_s` (a dancer must commit); another takes
+    over only when it leads by `switch_margin` for `hold_s`. The weights move towards the choice
+    along a straight line, at most 1 / (`glide_s` x fps) per frame for any weight, so a full switch
+    takes `glide_s`. The defaults are the leave-one-song-out cross-validation's pick
+    (docs/style.md).
     """
 
-    def __init__(self, n_styles: int, fps: int, confident: float = 0.55, switch_margin: float = 0.2,
-                 hold_s: float = 2.0, glide_s: float = 2.0, smooth_s: float = 1.0, decide_s: float = 6.0) -> None:
+    def __init__(self, n_styles: int, fps: int, every: int = 1, confident: float = 0.55,
+                 switch_margin: float = 0.3, hold_s: float = 1.5, glide_s: float = 2.0, smooth_s: float = 3.0,
+                 decide_s: float = 6.0) -> None:
         self.n = n_styles
         self.confident, self.switch_margin = confident, switch_margin
+        self._every = every
         self._hold = round(hold_s * fps)
         self._decide = round(decide_s * fps)
         self._step = 1.0 / (glide_s * fps)
-        self._smooth = 1.0 - np.exp(-1.0 / (smooth_s * fps))
+        self._smooth = 1.0 - np.exp(-every / (smooth_s * fps))
         self.reset()
 
     def reset(self) -> None:
@@ -133,7 +137,7 @@ class StyleGlide:
                 if self.smoothed[best] >= self.confident or self._since >= self._decide:
                     self._choose(best)
             elif best != self.choice and self.smoothed[best] >= self.smoothed[self.choice] + self.switch_margin:
-                self._leading += 1
+                self._leading += self._every  # frames the lead has held
                 if self._leading >= self._hold:
                     self._choose(best)
             else:
@@ -166,7 +170,7 @@ class StyleRecogniser:
                                   f"({', '.join(self.model.styles)})")
         self.styles = tuple(styles)
         self._order = np.array([self.model.styles.index(s) for s in styles])
-        self.glide = StyleGlide(len(styles), mel_config.fps)
+        self.glide = StyleGlide(len(styles), mel_config.fps, self.features.every)
         self.reset()
 
     def reset(self) -> None:
