@@ -114,33 +114,38 @@ def test_evaluate_rejects_a_bad_bar_model_with_one_line(tmp_path: Path, capsys: 
     model = tmp_path / "bars.json"
     model.write_text(json.dumps({"weights": [0.5, 1.0], "bias": 0.0}))
     assert evaluate.main(["--data", str(tmp_path), "--bar-model", str(model)]) == 2
-    assert capsys.readouterr().err.strip() == f"error: cannot read bar model {model}: bar model needs 33 weights, has 2"
+    assert capsys.readouterr().err.strip() == f"error: cannot read bar model {model}: bar model needs 129 weights, has 2"
 
 
-def test_train_bars_learns_the_bar_of_an_accented_click_track(tmp_path: Path) -> None:
-    """The training command on a one-clip set (the layout of beats-dev) fits a model that finds its bars."""
+def test_train_bars_learns_the_bar_of_an_accented_click_track(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    """The training command on a two-clip set (the layout of beats-dev) fits a model that finds the bars of
+    another; its cross-validation scores each clip unseen."""
     from test_beats_tracker import bar_track
 
     from realtime.beats import train_bars
     from realtime.beats.tracker import BeatTracker, load_bar_model
 
-    rate, bpm = 22050, 100.0
+    rate = 22050
     folder = tmp_path / "data" / "beats-dev"
     folder.mkdir(parents=True)
-    signal, bar_starts = bar_track(4, bpm, 40.0, rate)
-    sf.write(folder / "clicks.flac", signal, rate)
-    np.savetxt(folder / "clicks.beats", np.arange(0.0, 40.0, 60.0 / bpm))
-    np.savetxt(folder / "clicks.downbeats", bar_starts)
+    for bpm in (100.0, 84.0):
+        signal, bar_starts = bar_track(4, bpm, 40.0, rate)
+        sf.write(folder / f"clicks_{bpm:.0f}.flac", signal, rate)
+        np.savetxt(folder / f"clicks_{bpm:.0f}.beats", np.arange(0.0, 40.0, 60.0 / bpm))
+        np.savetxt(folder / f"clicks_{bpm:.0f}.downbeats", bar_starts)
     out = tmp_path / "bars.json"
     assert train_bars.main(["--data", str(tmp_path), "--out", str(out)]) == 0
     model = load_bar_model(out)
-    assert model["trained_on"] == {"dev": 1, "gtzan": 0, "tang": 0} and model["beats"] > 50
+    assert model["trained_on"] == {"dev": 2, "gtzan": 0, "tang": 0} and model["runs"] > 80
     tracker = BeatTracker(rate, bar_model=model)
-    test_signal, test_bars = bar_track(4, 120.0, 30.0, rate)  # another tempo than the training clip's
+    test_signal, test_bars = bar_track(4, 120.0, 30.0, rate)  # another tempo than the training clips'
     states = tracker.process(test_signal, 0)
     downbeats = np.asarray([s.beat_sample / rate for s in states if s.downbeat and 15.0 < s.sample / rate < 29.9])
     assert len(downbeats) >= 6
     assert np.all(np.min(np.abs(downbeats[:, None] - test_bars[None, :]), axis=1) < 0.05)
+    capsys.readouterr()
+    assert train_bars.main(["--data", str(tmp_path), "--cross-validate", "2"]) == 0
+    assert capsys.readouterr().out.startswith("beats-dev: downbeat F ")
 
 
 def write_click_set(root: Path, rate: int) -> None:

@@ -14,8 +14,9 @@ Stages (each with ``process``/``reset``, usable on a live stream or a file alike
 * ``OnsetActivation`` a small learned causal network (``onset_model.json``) over the last few hops' log-mel
   rise and spectral shape: how likely a beat is at each hop. The beat phase reads the envelope weighed
   by it (an onset that looks like a beat counts, an off-beat hi-hat less); the tempo reads the plain one.
-* ``BarTracker``     meter (3 or 4) and the bar's first beat from a few features of each beat and a small
-  logistic model (``bar_model.json``), in decaying per-meter slots.
+* ``BarTracker``     the bar's first beat from a few features of each beat (its onsets, rhythm, spectral and
+  chord change) and a small learned linear score (``bar_model.json``), in decaying per-meter slots; the
+  meter (3 or 4) from how the beats repeat 3 and 4 beats apart.
 * ``BeatTracker``    a beat grid that is predicted ahead of time and fires when the sample clock reaches the
   predicted beat; half a beat after each beat it re-estimates the phase from a comb over the last 16 beats
   of the activation-weighed envelope and pulls the next beat towards it (a PLL). A different phase
@@ -40,6 +41,7 @@ REFERENCE_RATE = 44100
 REFERENCE_HOP = 512  # 11.6 ms analysis hop at 44.1 kHz; scaled with the sample rate
 BAND_GROUPS = ((0, 3), (3, 6), (6, 12), (12, 24))  # mel bands by register (< 130 Hz, < 300 Hz, < 1.3 kHz, above)
 CHROMA_HZ = (80.0, 4000.0)  # FFT bins folded into the 12 pitch classes
+RHYTHM_STEPS = 8  # the bar features read a beat's onsets in this many equal steps
 MIN_BPM, MAX_BPM = 50.0, 270.0
 BAR_MODEL = Path(__file__).with_name("bar_model.json")  # the downbeat model's weights
 TEMPO_MODEL = Path(__file__).with_name("tempo_model.json")  # the tempo prior's weights
@@ -447,22 +449,29 @@ class BarTracker:
     """Meter (3 or 4) and the bar's first beat, causally, from a few features of each grid beat.
 
     A bar tends to start where the bass hits, the snare does not, and the harmony changes. Each beat
-    gets 11 features: the onset strength at the beat in four band groups, how far the beat's mean
+    gets 43 features: the onset strength at the beat in four band groups, how far the beat's mean
     spectrum moved from the beat before (four groups), how far its chroma moved from one and from two
-    beats before, and the signed change of bass energy, each divided by its running mean. A logistic
-    model over a beat's features and those of its neighbours (so "the beat before the snare" can
-    count) gives a downbeat score, learned by ``python -m realtime.beats.train_bars`` on the shared
-    annotated sets (``bar_model.json``). For each meter the scores of beats k mod meter are summed in
-    decaying slots: the bar starts at the heaviest slot, and the meter is the one whose heaviest slot
-    stands out most (with hysteresis against flips).
+    beats before, the signed change of bass energy, and the beat's rhythm: the log onset strength per
+    band group in 8 equal steps of the beat (the kick on 1, the snare on 2 and 4, the eighths between) —
+    each divided by its running mean. A linear score over a beat's features and those of its
+    neighbours (so "the beat before the snare" can count), learned by ``python -m
+    realtime.beats.train_bars`` to pick the downbeat among the beats of a bar (``bar_model.json``), is
+    summed for each meter in decaying slots of beats k mod meter: the bar starts at the heaviest slot.
+    The meter is where the bar repeats: a beat's spectrum and features are compared with those 2 to 9
+    beats before (running means of the distance), and 3 wins when the distance dips deeper at 3 and 6
+    beats than at 4 and 8 (with a small share of the slots' contrast, and a margin against flips).
     """
 
     METERS = (3, 4)
-    N_FEATURES = 11
+    N_FEATURES = 43
+    N_ACCENTS = 11  # of them, the onset, spectral, chroma and bass ones (then the rhythm steps)
+    N_BANDS = 24  # the mean log-mel spectrum of a beat (OnsetEnvelope's bands), which the meter compares
     CONTEXT = 3  # the beat before, the beat, the beat after
+    PAIRS = ((3, 4), (6, 8))  # the repeat distances (beats) of 3/4 against 4/4
 
     def __init__(self, model: dict | None = None, decay: float = 0.9, mean_decay: float = 0.95,
-                 meter_margin: float = 0.5, slot_margin: float = 0.0) -> None:
+                 meter_margin: float = 0.1, repeat_decay: float = 0.95, features_share: float = 0.3,
+                 contrast_share: float = 0.03) -> None:
         model = load_bar_model() if model is None else model
         self._weights = np.asarray(model["weights"], dtype=np.float64)
         self._bias = float(model["bias"])
@@ -471,27 +480,37 @@ class BarTracker:
         self._decay = decay
         self._mean_decay = mean_decay
         self._meter_margin = meter_margin
-        self._slot_margin = slot_margin
+        self._repeat_decay = repeat_decay
+        self._features_share = features_share  # the normalised features' weight beside the spectrum's
+        self._contrast_share = contrast_share
+        self._lags = np.arange(min(min(p) for p in self.PAIRS) - 1, max(max(p) for p in self.PAIRS) + 2)
+        self._dip_at = np.asarray([lag for pair in self.PAIRS for lag in pair]) - self._lags[0]  # where dips are read
+        self._dip_sign = np.asarray([1.0, -1.0] * len(self.PAIRS))  # 3/4's lags for, 4/4's against
         self._means = np.zeros(self.N_FEATURES)
         self._recent = np.zeros((self.CONTEXT, self.N_FEATURES))  # normalised features, oldest first
+        self._sounds = np.zeros((int(self._lags[-1]), self.N_BANDS + self.N_ACCENTS))
         self.reset()
 
     def reset(self) -> None:
         self._slots = {m: [0.0] * m for m in self.METERS}
         self._first = {m: 0 for m in self.METERS}
+        self.contrast = 0.0  # the heaviest slot's lead over the slots' mean, under 3 less under 4
         self._means[:] = 0.0
         self._recent[:] = 0.0
         self._recent_at = [0] * self.CONTEXT  # the samples of those beats
+        self._sounds[:] = 0.0  # what the meter compares, of the last beats (a ring, newest at _heard - 1)
+        self._heard = 0  # beats put in it
+        self._distance = np.zeros(self._lags.size)  # decaying sums of the distance at each lag
+        self._count = np.zeros(self._lags.size)  # and of their terms
         self._beats = 0  # grid beats so far
         self.meter = 4
         self.position = 1
         self.context: np.ndarray | None = None  # the last scored beat's inputs, and its sample
         self.scored_at = 0
-        self.contrast = 0.0  # the heaviest slot's lead over the slots' mean, under 3 less under 4
 
-    def process(self, features: np.ndarray, at: int) -> tuple[int, int]:
-        """Take the raw features of the beat before last (at sample ``at``); returns (bar position,
-        meter) of the new beat.
+    def process(self, features: np.ndarray, spectrum: np.ndarray, at: int) -> tuple[int, int]:
+        """Take the raw features and mean log-mel spectrum of the beat before last (at sample ``at``);
+        returns (bar position, meter) of the new beat.
 
         The features of beat k arrive at beat k + 1; beat k is scored at beat k + 2, once its
         neighbour's are in.
@@ -505,29 +524,53 @@ class BarTracker:
             self._recent[:-1] = self._recent[1:]
             self._recent[-1] = features / np.maximum(self._means, 1e-9)
             self._recent_at = self._recent_at[1:] + [at]
+            self._hear_repeat(np.concatenate([spectrum - spectrum.mean(),
+                                              self._features_share * self._recent[-1, :self.N_ACCENTS]]))
         scored = described - 1
         if scored >= 1:
             self.context = self._recent.reshape(-1).copy()
             self.scored_at = self._recent_at[1]
             self._score(scored, float(self.context @ self._weights) + self._bias)
+        evidence = self._repeat_evidence() + self._contrast_share * self.contrast
+        if evidence > self._meter_margin:
+            self.meter = 3
+        elif evidence < -self._meter_margin:
+            self.meter = 4
         new = self._beats - 1
         self.position = (new - self._first[self.meter]) % self.meter + 1
         return self.position, self.meter
 
+    def _hear_repeat(self, sound: np.ndarray) -> None:
+        """Add one beat's distances (mean absolute difference) to the beats 2..9 before it."""
+        ring = self._sounds
+        seen = self._lags <= self._heard
+        before = ring[(self._heard - self._lags[seen]) % ring.shape[0]]
+        self._distance[seen] = self._repeat_decay * self._distance[seen] + np.abs(before - sound).mean(axis=1)
+        self._count[seen] = self._repeat_decay * self._count[seen] + 1.0
+        ring[self._heard % ring.shape[0]] = sound
+        self._heard += 1
+
+    def _repeat_evidence(self) -> float:
+        """How much deeper the distance dips at 3 and 6 beats than at 4 and 8 (a dip: the log of the mean
+        of the neighbouring lags' distances over the lag's); a pair counts once all its lags have a term
+        (3 against 4 from the sixth beat, 6 against 8 from the tenth)."""
+        log_distance = np.log(self._distance / np.maximum(self._count, 1e-9) + 1e-9)
+        at = self._dip_at
+        dips = np.logaddexp(log_distance[at - 1], log_distance[at + 1]) - math.log(2.0) - log_distance[at]
+        heard = (self._count[at + 1] > 0.0).reshape(-1, 2).all(axis=1).repeat(2)
+        return float(dips[heard] @ self._dip_sign[heard])
+
     def _score(self, beat: int, logit: float) -> None:
-        """Add one beat's downbeat score to its slot under each meter; re-pick the bar start and meter."""
+        """Add one beat's downbeat score to its slot under each meter; re-pick the bar start."""
         contrast = {}
         for meter, slots in self._slots.items():
             slot = beat % meter
             slots[slot] = self._decay * slots[slot] + logit
             heaviest = max(range(meter), key=slots.__getitem__)
-            if slots[heaviest] > slots[self._first[meter]] + self._slot_margin:
+            if slots[heaviest] > slots[self._first[meter]]:
                 self._first[meter] = heaviest
             contrast[meter] = slots[self._first[meter]] - sum(slots) / meter
         self.contrast = contrast[3] - contrast[4]
-        other = 3 if self.meter == 4 else 4
-        if contrast[other] > contrast[self.meter] + self._meter_margin:
-            self.meter = other
 
 
 def load_bar_model(path: Path = BAR_MODEL) -> dict:
@@ -740,7 +783,17 @@ class BeatTracker:
         frame = round((self._last_beat + self._latency) / self.hop - 1.0 - origin)
         near = np.arange(max(frame - 2, 0), max(min(frame + 3, self._frames), 1)) % ring.shape[0]
         accent = ring[near, :groups].max(axis=0).tolist()
-        self.bars.process(np.asarray(accent + change + harmony + [bass]), round(self._last_beat))
+        # the beat's rhythm: the strongest onset per band group in each of RHYTHM_STEPS equal steps from
+        # just before the beat to just before the next
+        steps = frame - 2.0 + np.arange(RHYTHM_STEPS + 1) * ((self._next_beat - self._last_beat) / self.hop
+                                                               / RHYTHM_STEPS)
+        starts = np.minimum(np.maximum(np.rint(steps[:-1]).astype(int), 0), self._frames - 1)
+        stops = np.maximum(np.minimum(np.rint(steps[1:]).astype(int), self._frames), starts + 1)
+        # one gather: each step's frames, padded with its last frame (which leaves the maximum as it is)
+        frames = np.minimum(starts[:, None] + np.arange(int((stops - starts).max()))[None, :], stops[:, None] - 1)
+        rhythm = ring[frames % ring.shape[0], :groups].max(axis=1).reshape(-1)
+        self.bars.process(np.concatenate([accent, change, harmony, [bass], np.log1p(rhythm)]), mean,
+                          round(self._last_beat))
 
     def _store_envelope(self, value: float) -> None:
         """Keep the beat envelope, lightly smoothed (1-2-1) so a beat one hop early or late still counts."""
