@@ -111,8 +111,10 @@ def test_clip_beats_land_on_the_trackers_beats_of_a_click_track(tmp_path):
     for k, (fired, phase, period, x, level) in enumerate(seen):
         if not fired or k < 3 * FPS:  # after lock-on
             continue
-        past_beat = x - beats[np.searchsorted(beats, x + 0.5) - 1]   # db frames past a clip beat
-        behind = phase * period * FPS                                 # frames past the live beat
+        nearest = np.searchsorted(beats, x)                           # db frames past the nearest
+        nearest = nearest - 1 if x - beats[nearest - 1] < beats[nearest] - x else nearest  # clip beat
+        past_beat = x - beats[nearest]
+        behind = (phase - (phase > 0.5)) * period * FPS               # frames past the live beat
         assert abs(past_beat - behind) <= 1.0, (k, past_beat, behind, level)
         checked += 1
     assert checked > 20
