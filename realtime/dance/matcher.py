@@ -21,8 +21,9 @@ whose terms are in `MatchWeights`:
 - bar: a clip that starts on another beat of the bar than the live beat it starts on (where the
   tracker knows the bar and the training dance has bar annotations);
 - energy: the energy control prefers livelier (> 1) or calmer (< 1) clips;
-- beat: a clip whose captured dance does not stop on its beats (much of it does not: a dancer hits
-  the beat by slowing into it; `beat_hit` in the database);
+- beat: a clip whose captured dance stops on its beats less squarely than its style's clips do on
+  average (much of it does not stop on them at all: a dancer hits the beat by slowing into it;
+  `beat_hit` in the database);
 - jitter: a seeded tie-breaker, so seeds dance differently.
 
 The natural continuation of the clip playing is a candidate like any other (it usually wins on
@@ -99,6 +100,10 @@ class MotionMatcher:
         self._next_z = ((db.beat_next_pose - db.pose_mean) / db.pose_std)[:, :POSE_DIMS].astype(np.float32)
         self._next_sq = (self._next_z ** 2).sum(1)
         self._log_period = np.log(np.maximum(db.beat_period, 1e-3)).astype(np.float64)
+        style_hit = np.zeros(len(db.styles))  # the beat term is relative to the style's own clips:
+        for s in np.unique(db.beat_style):    # cha-cha hits its beats more squarely than the rest,
+            style_hit[s] = db.beat_hit[db.beat_style == s].mean()  # and a blend must not lean to it
+        self._beat_miss = (style_hit[db.beat_style] - db.beat_hit).astype(np.float64)
         self._frames = db.beat_frame
         self._end = np.append(db.beat_frame[1:], db.beat_frame[-1])  # next beat (valid where has_next)
         self._dance_end = np.zeros(len(db.dance_ids), np.int64)      # last frame of each dance
@@ -199,7 +204,7 @@ class MotionMatcher:
         if w.energy and energy != 1.0:
             cost -= w.energy * (energy - 1.0) * self.db.beat_energy[idx]
         if w.beat and at_a_beat:
-            cost += w.beat * (1.0 - self.db.beat_hit[idx])
+            cost += w.beat * self._beat_miss[idx]
         if w.jitter:
             cost += w.jitter * self._rng.random(len(idx))
         if w.planner and proposal is not None and np.isfinite(proposal).all():  # the dearest
