@@ -237,7 +237,7 @@ class MotionMatcher:
                                   natural if mid_clip else None, bar, not mid_clip)
         if natural is not None:
             cost[natural] -= self.weights.continuation
-        if natural is not None and self._run_frames >= (MAX_VERBATIM_S - 2 * period_s) * self.fps:
+        if natural is not None and self._run_frames >= (MAX_VERBATIM_S - 3 * period_s) * self.fps:
             # enough of this dance straight: bar the continuation, its neighbourhood, its copies
             x = self._frames[natural]
             same = (self.db.beat_dance == self.db.beat_dance[natural]) & \
