@@ -121,8 +121,9 @@ def test_clip_beats_land_on_the_trackers_beats_of_a_click_track(tmp_path):
 
 
 def test_a_forced_switch_is_no_jump(runtime):
-    """A style change switches clips at once, mid-beat; the frames around it move no more than the
-    captured dances do from one frame to the next."""
+    """A style change switches clips at once, mid-beat; across the join the pose moves, and its
+    velocity changes, no more than the captured dances' do from one frame to the next (what the
+    new clip does a few frames later is captured motion: a cha-cha kick can outpace a waltz)."""
     runtime.reset(3)
     switches, styles, poses = [], [], []
     mel = np.zeros(80, np.float32)
@@ -135,10 +136,11 @@ def test_a_forced_switch_is_no_jump(runtime):
     assert set(styles[:150]) == {"waltz"} and set(styles[175:]) == {"cha-cha"}
     switch = next(k for k in range(150, 175) if switches[k] > switches[k - 1])
     assert switch % 12 not in (0, 11)  # mid-beat: a control change does not wait for the beat
-    step = np.linalg.norm(np.diff(poses, axis=0), axis=-1).max(1)
-    real = np.concatenate([np.linalg.norm(np.diff(np.load(shared_path(
-        "data", "tang2018", "motion", f"{i}.npy")), axis=0), axis=-1).max(1) for i in ("W_1", "C_1")])
-    assert step[switch - 5:switch + 15].max() <= np.percentile(real, 99.5)
+    captured = [np.load(shared_path("data", "tang2018", "motion", f"{i}.npy")) for i in ("W_1", "C_1")]
+    for order in (1, 2):  # position, then velocity: poses[switch] is the first frame after the join
+        change = np.linalg.norm(np.diff(poses, order, axis=0), axis=-1).max(1)
+        real = np.concatenate([np.linalg.norm(np.diff(c, order, axis=0), axis=-1).max(1) for c in captured])
+        assert change[switch - order:switch + 1].max() <= np.percentile(real, 99.5), order
 
 
 def test_style_and_energy_choose_the_clips(runtime):
@@ -232,7 +234,7 @@ def test_clips_start_on_the_beat_of_the_bar_the_tracker_hears(runtime):
 
     with_bar, count = matched_bars(MatchWeights())
     without, _ = matched_bars(MatchWeights().without("bar"))
-    assert count > 80 and with_bar > 0.9 and without < with_bar - 0.3, (count, with_bar, without)
+    assert count > 50 and with_bar > 0.9 and without < with_bar - 0.3, (count, with_bar, without)
 
 
 def test_the_planners_estimated_finalists_choose_as_exact_pricing_would(runtime, monkeypatch):

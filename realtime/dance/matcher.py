@@ -71,7 +71,7 @@ class MatchWeights:
     tempo: float = 2.0
     bar: float = 1.0
     energy: float = 0.5
-    beat: float = 1.0
+    beat: float = 0.25
     jitter: float = 0.1
 
     def without(self, *names: str) -> "MatchWeights":
