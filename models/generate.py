@@ -47,8 +47,8 @@ class _PoseCollector:
 def dance_to_audio(audio: str | Path, runtime: DanceRuntime, style, seed: int = 0,
                    block_size: int = FileSource.FAST_BLOCK, max_frames: int | None = None,
                    sources: list | None = None) -> tuple[np.ndarray, list]:
-    """Poses [frames, 21, 3] and the frames on which the online tracker fired a beat, danced by
-    the show's own engine (the one pipeline), as fast as it goes. `sources`, if given, receives
+    """Poses [frames, 21, 3] (pose i at i / fps) and the frames on which the online tracker fired a
+    beat, danced by the show's own engine (the one pipeline), as fast as it goes. `sources`, if given, receives
     per frame the (training dance, database frame) the matcher played."""
     source = FileSource(audio, block_size=block_size, realtime=False)
     runtime.reset(seed)
@@ -61,7 +61,13 @@ def dance_to_audio(audio: str | Path, runtime: DanceRuntime, style, seed: int = 
         source.close()
     if not collector.poses:
         return np.zeros((0, 21, 3), np.float32), collector.fired
-    return np.stack(collector.poses).astype(np.float32), collector.fired
+    # The show's frame k is the dance as of the frame's last sample, (k + 1) / fps (live, that is
+    # when it leaves); in a file's timeline pose i is at i / fps, so it is frame i - 1 (the first is
+    # held). Scored at k / fps, every dance was a frame ahead of its music (its BAS peaked at -1).
+    poses = np.stack(collector.poses).astype(np.float32)
+    if sources:
+        sources[:] = sources[:1] + sources[:-1]
+    return np.concatenate([poses[:1], poses[:-1]]), [k + 1 for k in collector.fired if k + 1 < len(poses)]
 
 
 def main(argv=None) -> int:

@@ -186,7 +186,7 @@ class Engine:
         for offset, mel_frame in enumerate(frames):
             k = first + offset
             boundary = self._origin + self.mel_config.boundary(k)
-            beat = self.beat_clock.frame(boundary, at=self._origin + self.mel_config.boundary(k - 1))
+            beat = self.beat_clock.frame(boundary)
             self._emit(self._frame_base + k, mel_frame, beat, idle=False, began=began)
             began = time.perf_counter()
         self._cost_since_frame += time.perf_counter() - began

@@ -29,11 +29,8 @@ class BeatClock:
     def process(self, states: list) -> None:
         self._pending.extend(states)
 
-    def frame(self, boundary: int, at: int | None = None) -> BeatPhase:
-        """BeatPhase for the video frame that ends at sample `boundary`: the beats fired and the
-        tracker state up to it, and the phase at sample `at` (default `boundary`): the engine asks
-        for the frame's own time, its first sample, as frame k is shown at k / fps (at the
-        boundary every pose was a frame ahead of the music in a file's render and its scores).
+    def frame(self, boundary: int) -> BeatPhase:
+        """BeatPhase for the video frame that ends at sample `boundary`.
 
         States come in clock order (the tracker's), so those due are a prefix of the pending list."""
         pending = self._pending
@@ -53,8 +50,6 @@ class BeatClock:
             return BeatPhase(fired, 0.0, 60.0 / self.default_bpm)
         period = 60.0 / state.bpm * self.sample_rate
         last_beat = state.next_beat_sample - period
-        phase = ((boundary if at is None else at) - last_beat) / period
-        if -1.0 < phase < 0.0:  # a beat fired after `at`: the phase is still that of the beat before
-            phase += 1.0
+        phase = (boundary - last_beat) / period
         return BeatPhase(fired, float(min(max(phase, 0.0), 1.0)), 60.0 / state.bpm, downbeat,
                          int(getattr(state, "bar_position", 1)), int(getattr(state, "meter", 4)))
