@@ -32,7 +32,7 @@ import numpy as np
 import soundfile as sf
 
 from models import metrics as M
-from models.data import DataMissing, load_dances, resolve_data_dir
+from models.data import DataMissing, load_dances, resolve_data_dir, style_vector
 from models.generate import dance_to_audio
 from realtime.dance import DEFAULT_MODEL, DanceModelError, DanceRuntime
 from realtime.dance.matcher import MatchWeights
@@ -45,11 +45,25 @@ EVAL_DIR = Path(__file__).resolve().parents[1] / "docs" / "evaluation"  # beside
 AUDIO_SUFFIXES = (".wav", ".flac", ".ogg", ".mp3")
 
 
-def summarise(dances: list[dict], reference_k: np.ndarray, reference_g: np.ndarray, skeleton) -> dict:
-    """Metrics of a row; each dance dict has positions, beats (s)."""
+def with_style(dance: dict, style: str) -> dict:
+    """A real dance's row entry with its one style as per-frame style weights."""
+    return dict(dance, style_weights=np.tile(style_vector(style), (len(dance["positions"]), 1)))
+
+
+def summarise(dances: list[dict], reference_k: np.ndarray, reference_g: np.ndarray, skeleton,
+              reference_styles: np.ndarray | None = None) -> dict:
+    """Metrics of a row; each dance dict has positions, beats (s) and, where known, style_weights
+    [frames, S] (what it was asked to dance); with `reference_styles` [N_ref, S] the style-matched
+    FIDs weigh the reference clips to the row's style mix."""
     clip_list = [c for d in dances for c in M.clips(d["positions"])]
     feats_k = np.stack([M.kinetic_features(c) for c in clip_list])
     feats_g = np.stack([M.geometric_features(c) for c in clip_list])
+    matched_k = matched_g = float("nan")
+    if reference_styles is not None and all("style_weights" in d for d in dances):
+        mix = np.stack([c.mean(0) for d in dances for c in M.clips(d["style_weights"])])
+        weights = M.style_matched_weights(reference_styles, mix)
+        matched_k = M.frechet_distance(feats_k, reference_k, weights)
+        matched_g = M.frechet_distance(feats_g, reference_g, weights)
     per = lambda fn: float(np.nanmean([fn(d) for d in dances]))
     periods = [M.dominant_period_beats(d["positions"], float(np.median(np.diff(d["beats"]))))
                for d in dances]
@@ -57,6 +71,7 @@ def summarise(dances: list[dict], reference_k: np.ndarray, reference_g: np.ndarr
     return {
         "FID_k": M.frechet_distance(feats_k, reference_k),
         "FID_g": M.frechet_distance(feats_g, reference_g),
+        "FID_k_style_matched": matched_k, "FID_g_style_matched": matched_g,
         "Div_k": M.diversity(feats_k, reference_k), "Div_g": M.diversity(feats_g, reference_g),
         "BAS": per(lambda d: M.beat_align_score(d["positions"], d["beats"])),
         "BAS_half_beat_shift": per(lambda d: M.beat_align_score(d["positions"],
@@ -89,7 +104,9 @@ def database_dances(train) -> list[dict]:
         return []
     skeleton = Skeleton(lengths=db.meta["link_lengths"])
     beats = {d.id: d.beats for d in train}
-    return [{"positions": decode(db.features[db.dance_of_frame == i], skeleton), "beats": beats[name]}
+    styles = {d.id: d.style for d in train}
+    return [with_style({"positions": decode(db.features[db.dance_of_frame == i], skeleton),
+                        "beats": beats[name]}, styles[name])
             for i, name in enumerate(db.dance_ids) if name in beats]
 
 
@@ -249,12 +266,13 @@ def generate_rows(candidate: Candidate, items, seeds: list[int], style_choice: s
                         (f"{label} fed another song", runtime("bank"), other["audio"])]
             for name, runtime_, audio in plan:
                 sources: list = []
+                styles: list = []
                 poses, _ = dance_to_audio(audio, runtime_, style, seed, max_frames=item["frames"],
-                                          sources=sources)
+                                          sources=sources, styles=styles)
                 repeat = 1
                 while 0 < len(poses) < item["frames"]:  # a shorter other song: dance it again, looped
                     more, _ = dance_to_audio(audio, runtime_, style, seed + repeat,
-                                             max_frames=item["frames"] - len(poses))
+                                             max_frames=item["frames"] - len(poses), styles=styles)
                     if not len(more):
                         break
                     more[..., [0, 2]] += poses[-1:, :1, [0, 2]] - more[:1, :1, [0, 2]]
@@ -262,6 +280,7 @@ def generate_rows(candidate: Candidate, items, seeds: list[int], style_choice: s
                     repeat += 1
                 rows.setdefault(name, []).append(
                     {"positions": poses, "beats": item["beats"],
+                     "style_weights": np.asarray(styles, np.float32)[:len(poses)],
                      "longest_copy_s": longest_copy_s(sources) if sources else float("nan")})
     return rows
 
@@ -316,7 +335,11 @@ def long_run(runtime, audio_paths: list[Path], minutes: float, style: str, seed:
 NOTES = """Definitions (21 marker joints, 25 fps, 20 s clips): FID_k on AIST++ kinetic features (per
 joint mean horizontal and vertical kinetic energy and mean acceleration magnitude: 63-d); FID_g on 32
 boolean Mueller-style relations defined on our joints in the body heading frame (models/metrics.py,
-GEOMETRIC_NAMES), averaged over time; both z-scored with the reference set. Div = mean pairwise
+GEOMETRIC_NAMES), averaged over time; both z-scored with the reference set. "Style-matched": the
+same with the reference clips weighted to the row's mix of styles (each clip's mean style weights;
+real dances one-hot), so that a row dancing mostly rumba is compared with real rumba rather than
+with all four styles (models.metrics.style_matched_weights); blank where a row has no styles.
+Div = mean pairwise
 distance in the same units. BAS = Bailando's variant (sigmas 5 and 3 frames at 60 fps scaled to 2.08
 and 1.25 frames), music beats from the dataset / the folder's .beats; "BAS ½-beat" = the same motion
 scored against beats moved by half a beat (the control: a dance that follows the beat loses score
@@ -330,11 +353,11 @@ count."""
 
 
 def markdown_table(rows: dict[str, dict], title: str) -> str:
-    cols = ["FID_k", "FID_g", "Div_k", "Div_g", "BAS", "BAS_half_beat_shift", "PFC", "foot_skating",
+    cols = ["FID_k", "FID_g", "FID_k_style_matched", "FID_g_style_matched", "Div_k", "Div_g", "BAS", "BAS_half_beat_shift", "PFC", "foot_skating",
             "feet_off_floor", "peak_acceleration", "bone_length_error", "freeze_rate", "mean_joint_speed",
             "limb_speed", "hand_speed", "longest_copy_s", "acf_period_beats_median",
             "acf_period_near_integer_beats"]
-    heads = ["FID_k", "FID_g", "Div_k", "Div_g", "BAS", "BAS ½-beat", "PFC", "skate", "feet up",
+    heads = ["FID_k", "FID_g", "FID_k style-matched", "FID_g style-matched", "Div_k", "Div_g", "BAS", "BAS ½-beat", "PFC", "skate", "feet up",
              "peak acc m/s²", "bone err", "freeze", "speed m/s", "limb speed m/s", "hand speed m/s",
              "longest copy s", "ACF period (beats)", "ACF ≈ int"]
     lines = [f"**{title}**", "", "| row | " + " | ".join(heads) + " |",
@@ -424,7 +447,8 @@ def main(argv=None) -> int:
         sys.argv[1:] if argv is None else argv), "fps": FPS, "clip_seconds": 20.0, "sets": {}}
 
     # -- valid split -----------------------------------------------------------------------------
-    gt = [{"positions": d.positions, "beats": d.beats} for d in valid]
+    gt = [with_style({"positions": d.positions, "beats": d.beats}, d.style) for d in valid]
+    ref_styles = np.stack([style_vector(d.style) for d in valid for _ in M.clips(d.positions)])
     ref_clips = [c for d in valid for c in M.clips(d.positions)]
     ref_k = np.stack([M.kinetic_features(c) for c in ref_clips])
     ref_g = np.stack([M.geometric_features(c) for c in ref_clips])
@@ -432,8 +456,8 @@ def main(argv=None) -> int:
               "frames": d.frames} for d in valid]
     database_rows = database_dances(train)
     rows = {"ground truth (valid)": gt,
-            "real-data floor (train dances)": [{"positions": d.positions, "beats": d.beats}
-                                               for d in train],
+            "real-data floor (train dances)": [with_style({"positions": d.positions, "beats": d.beats},
+                                                          d.style) for d in train],
             "database floor (train dances played on the fixed skeleton)": database_rows,
             "mean pose (+1 mm jitter)": [{"positions": mean_pose_dance(train, skeleton, d.frames, rng),
                                           "beats": d.beats} for d in valid],
@@ -441,7 +465,7 @@ def main(argv=None) -> int:
                 {"positions": retrieval_dance(d.mel, d.style, train), "beats": d.beats} for d in valid]}
     for candidate in candidates:
         rows.update(styled_rows(candidate, items, seeds, style_choices))
-    table = {name: summarise(dances, ref_k, ref_g, skeleton) for name, dances in rows.items()}
+    table = {name: summarise(dances, ref_k, ref_g, skeleton, ref_styles) for name, dances in rows.items()}
     results["sets"]["valid"] = {"reference": "valid ground-truth clips", "rows": table}
     markdown = [markdown_table(table, f"Valid split ({len(valid)} dances, {len(ref_clips)} clips of "
                                       f"20 s; FID reference = valid ground truth)")]
@@ -449,9 +473,10 @@ def main(argv=None) -> int:
     # -- any folder of audio -----------------------------------------------------------------------
     for folder in map(Path, args.audio_dir):
         files = sorted(f for f in folder.iterdir() if f.suffix.lower() in AUDIO_SUFFIXES)
-        train_clips = [c for d in train for c in M.clips(d.positions)]
-        tr_k = np.stack([M.kinetic_features(c) for c in train_clips])
-        tr_g = np.stack([M.geometric_features(c) for c in train_clips])
+        train_clips = [(c, d.style) for d in train for c in M.clips(d.positions)]
+        tr_k = np.stack([M.kinetic_features(c) for c, _ in train_clips])
+        tr_g = np.stack([M.geometric_features(c) for c, _ in train_clips])
+        tr_styles = np.stack([style_vector(style) for _, style in train_clips])
         styles = candidates[0].runtime("bank", None).styles
         items = []
         for i, f in enumerate(files):
@@ -469,7 +494,7 @@ def main(argv=None) -> int:
                             "beats": it["beats"]} for it in items]}
         for candidate in candidates:
             folder_rows.update(styled_rows(candidate, items, seeds, style_choices))
-        folder_table = {n: summarise(d, tr_k, tr_g, skeleton) for n, d in folder_rows.items()}
+        folder_table = {n: summarise(d, tr_k, tr_g, skeleton, tr_styles) for n, d in folder_rows.items()}
         results["sets"][str(folder)] = {"reference": "train ground-truth clips",
                                         "styles": "cycled over files", "rows": folder_table}
         markdown.append(markdown_table(folder_table, f"{folder.name} ({len(items)} songs the model "

@@ -23,12 +23,14 @@ from realtime.style import StyleModelError
 
 
 class _PoseCollector:
-    """Engine sink keeping the poses (up to `limit`) and the frames on which a beat fired."""
+    """Engine sink keeping the poses (up to `limit`), the frames on which a beat fired and, if
+    asked, what each frame danced (the matcher's source, the style weights)."""
 
-    def __init__(self, limit: int | None, stop, runtime: DanceRuntime, sources: list | None) -> None:
+    def __init__(self, limit: int | None, stop, runtime: DanceRuntime, sources: list | None,
+                 styles: list | None) -> None:
         self.limit, self._stop = limit, stop
         self._matcher = runtime.matcher if sources is not None else None
-        self.sources = sources
+        self.sources, self.styles = sources, styles
         self.poses: list[np.ndarray] = []
         self.fired: list[int] = []
 
@@ -40,20 +42,22 @@ class _PoseCollector:
         self.poses.append(frame.pose)
         if self._matcher is not None:
             self.sources.append(self._matcher.source)
+        if self.styles is not None:
+            self.styles.append(frame.style_weights)
         if self.limit is not None and len(self.poses) >= self.limit:
             self._stop()
 
 
 def dance_to_audio(audio: str | Path, runtime: DanceRuntime, style, seed: int = 0,
                    block_size: int = FileSource.FAST_BLOCK, max_frames: int | None = None,
-                   sources: list | None = None) -> tuple[np.ndarray, list]:
+                   sources: list | None = None, styles: list | None = None) -> tuple[np.ndarray, list]:
     """Poses [frames, 21, 3] (pose i at i / fps) and the frames on which the online tracker fired a
     beat, danced by the show's own engine (the one pipeline), as fast as it goes. `sources`, if given, receives
     per frame the (training dance, database frame) the matcher played."""
     source = FileSource(audio, block_size=block_size, realtime=False)
     runtime.reset(seed)
     engine = Engine(source, runtime, fps=runtime.meta["fps"], style=style)
-    collector = _PoseCollector(max_frames, engine.stop, runtime, sources)
+    collector = _PoseCollector(max_frames, engine.stop, runtime, sources, styles)
     engine.sinks.append(collector)
     try:
         engine.run()
@@ -65,8 +69,9 @@ def dance_to_audio(audio: str | Path, runtime: DanceRuntime, style, seed: int = 
     # when it leaves); in a file's timeline pose i is at i / fps, so it is frame i - 1 (the first is
     # held). Scored at k / fps, every dance was a frame ahead of its music (its BAS peaked at -1).
     poses = np.stack(collector.poses).astype(np.float32)
-    if sources:
-        sources[:] = sources[:1] + sources[:-1]
+    for per_frame in (sources, styles):
+        if per_frame:
+            per_frame[:] = per_frame[:1] + per_frame[:-1]
     return np.concatenate([poses[:1], poses[:-1]]), [k + 1 for k in collector.fired if k + 1 < len(poses)]
 
 

@@ -112,25 +112,43 @@ def geometric_features(positions: np.ndarray, fps: int = FPS) -> np.ndarray:
     return geometric_relations(positions, fps).mean(0)
 
 
-def _zscore(features: np.ndarray, reference: np.ndarray):
-    """Both sets z-scored with the reference's mean/std, dropping dimensions that are constant in
-    the reference (e.g. a relation real dancers never show): dividing by their ~0 std would let one
-    such dimension dominate the distance."""
-    mean, std = reference.mean(0), reference.std(0)
+def _zscore(features: np.ndarray, reference: np.ndarray, weights: np.ndarray | None = None):
+    """Both sets z-scored with the reference's (weighted) mean/std, dropping dimensions that are
+    constant in the reference (e.g. a relation real dancers never show): dividing by their ~0 std
+    would let one such dimension dominate the distance."""
+    mean = np.average(reference, axis=0, weights=weights)
+    std = np.sqrt(np.average((reference - mean) ** 2, axis=0, weights=weights))
     keep = std > 1e-6
     return (features[:, keep] - mean[keep]) / std[keep], (reference[:, keep] - mean[keep]) / std[keep]
 
 
-def frechet_distance(features: np.ndarray, reference: np.ndarray) -> float:
-    """FID between two feature sets [N, D], both z-scored with the reference's mean/std."""
-    a, b = _zscore(features, reference)
-    mu_a, mu_b = a.mean(0), b.mean(0)
-    cov_a, cov_b = np.cov(a, rowvar=False), np.cov(b, rowvar=False)
+def frechet_distance(features: np.ndarray, reference: np.ndarray,
+                     weights: np.ndarray | None = None) -> float:
+    """FID between two feature sets [N, D], both z-scored with the reference's mean/std;
+    `weights` [N_ref] (optional) weigh the reference clips (see `style_matched_weights`)."""
+    a, b = _zscore(features, reference, weights)
+    mu_a, mu_b = a.mean(0), np.average(b, axis=0, weights=weights)
+    cov_a, cov_b = np.cov(a, rowvar=False), np.cov(b, rowvar=False, aweights=weights)
     with warnings.catch_warnings():  # few clips in many dims: singular products are expected
         warnings.simplefilter("ignore")
         root = np.real(linalg.sqrtm(cov_a @ cov_b))
     value = float(((mu_a - mu_b) ** 2).sum() + np.trace(cov_a + cov_b - 2 * root))
     return max(value, 0.0)
+
+
+def style_matched_weights(reference_styles: np.ndarray, danced_styles: np.ndarray) -> np.ndarray:
+    """Weights [N_ref] that give the reference clips (style weights [N_ref, S], one-hot for real
+    dances) the style mix of the clips danced ([N, S], each clip's mean style weights).
+
+    A real dance of one style is far from a reference of all four (train rumba clips against all
+    train clips: FID_g 40, FID_k 59), so against the plain reference FID measures the style mix as
+    much as the dance; reweighted, it asks whether the dance looks like real dances of the styles
+    it dances."""
+    reference_styles = np.asarray(reference_styles, np.float64)
+    mix = np.asarray(danced_styles, np.float64).mean(0)
+    share = reference_styles.mean(0)
+    ratio = np.divide(mix, share, out=np.zeros_like(mix), where=share > 0)
+    return reference_styles @ ratio
 
 
 def diversity(features: np.ndarray, reference: np.ndarray) -> float:

@@ -92,3 +92,20 @@ def test_hand_speed_feet_off_floor_and_peak_acceleration(dances):
     popped[len(motion) // 2:] += np.array([0.0, 0.0, 0.5], np.float32)  # a 0.5 m jump between two frames
     assert M.peak_acceleration(popped, percentile=100) > 5 * M.peak_acceleration(motion, percentile=100) / 2
     assert np.isnan(M.peak_acceleration(motion[:2])) and np.isnan(M.hand_speed(motion[:1]))
+
+
+def test_style_matched_fid_compares_a_dance_with_real_dances_of_its_own_style():
+    """A reference of two 'styles' far apart: clips of one style are far from the whole reference,
+    near it once it is weighted to their mix; uniform weights change nothing."""
+    rng = np.random.default_rng(0)
+    a, b = rng.normal(0, 1, (200, 6)), rng.normal(4, 1, (200, 6))
+    reference = np.concatenate([a, b])
+    styles = np.repeat(np.eye(2), 200, axis=0)
+    danced = rng.normal(0, 1, (80, 6))
+    weights = M.style_matched_weights(styles, np.tile([1.0, 0.0], (80, 1)))
+    assert weights[:200].min() > 0 and weights[200:].max() == 0
+    plain, matched = M.frechet_distance(danced, reference), M.frechet_distance(danced, reference, weights)
+    assert plain > 10 * matched and matched < 1.0
+    assert M.frechet_distance(danced, reference, np.ones(400)) == pytest.approx(plain, rel=1e-9)
+    mixed = M.style_matched_weights(styles, np.tile([0.5, 0.5], (80, 1)))
+    assert np.allclose(mixed, 1.0)
