@@ -103,7 +103,7 @@ class StyleGlide:
     """
 
     def __init__(self, n_styles: int, fps: int, every: int = 1, confident: float = 0.55,
-                 switch_margin: float = 0.3, hold_s: float = 1.5, glide_s: float = 2.0, smooth_s: float = 3.0,
+                 switch_margin: float = 0.2, hold_s: float = 1.5, glide_s: float = 2.0, smooth_s: float = 3.0,
                  decide_s: float = 6.0) -> None:
         self.n = n_styles
         self.confident, self.switch_margin = confident, switch_margin
