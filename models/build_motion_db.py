@@ -28,6 +28,25 @@ from realtime.pose import decode, heading
 # snapped it free, doubling the peak acceleration of captured motion: 68 against 52 m/s^2).
 MATCHED_FOOT_PIN = {"contact_height": 0.08, "pin_speed": 0.005, "max_stretch": 0.08, "release_decay": 0.8}
 
+SNAP_FRACTION = 0.2  # a dataset beat moves to the dance's nearest speed minimum within 0.2 of a beat
+
+
+def snapped_beats(beat_frames: np.ndarray, speed_minima: np.ndarray,
+                  fraction: float = SNAP_FRACTION) -> np.ndarray:
+    """Each beat (frames) moved to the dance's nearest speed minimum, where one lies within
+    `fraction` of the dance's beat period (else left where the annotation has it).
+
+    A clip runs from a beat to the next, so clips then begin and end where the dancer's motion
+    is slowest: the matcher switches at a clip's end, and a switch there joins two near-standstills
+    (the transition points of a motion graph). The minima are the capture's own (what the dancer
+    did; `beat_hit` reads those of the database's playback). Measured in docs/motion-matching.md
+    ("Clips from speed minimum to speed minimum")."""
+    if not len(speed_minima) or len(beat_frames) < 2:
+        return beat_frames
+    reach = fraction * float(np.median(np.diff(beat_frames)))
+    nearest = speed_minima[np.abs(beat_frames[:, None] - speed_minima[None, :]).argmin(1)].astype(np.float64)
+    return np.where(np.abs(nearest - beat_frames) <= reach, nearest, beat_frames)
+
 
 def bar_positions(beats: np.ndarray, downbeats_file: Path, meter: int) -> np.ndarray:
     """1..meter for each beat from the dataset's bar starts; 0 where the dance has none."""
@@ -63,10 +82,12 @@ def build(root: Path, ids: list[str] | None = None) -> MotionDatabase:
         body = body_joints(dance.features, skeleton)
         limb = np.zeros(frames)
         limb[1:] = np.linalg.norm(body[1:, 1:] - body[:-1, 1:], axis=-1).mean(-1) * FPS
-        kept = (dance.beats * FPS >= 1) & (dance.beats * FPS <= frames - 2)
-        positions = dance.beats[kept] * FPS
+        minima = motion_beats(decode(dance.features, skeleton), FPS)  # as the database plays it
+        snapped = snapped_beats(dance.beats * FPS, motion_beats(dance.positions, FPS))  # as danced
+        kept = (snapped >= 1) & (snapped <= frames - 2)
+        positions = snapped[kept]
         bars = bar_positions(dance.beats, root / "downbeats" / f"{dance.id}.txt", meters[dance.id])[kept]
-        beats["hit"].extend(beat_hits(positions, motion_beats(decode(dance.features, skeleton), FPS)))
+        beats["hit"].extend(beat_hits(positions, minima))
         for k, position in enumerate(positions):
             at = int(round(position))
             nxt = positions[k + 1] if k + 1 < len(positions) else None

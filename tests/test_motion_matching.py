@@ -81,8 +81,8 @@ def test_database_build_is_deterministic(tmp_path):
 
 def test_clip_beats_land_on_the_trackers_beats_of_a_click_track(tmp_path):
     """Through the show's engine: on each frame where the tracker fires, the database frame played
-    is as far past one of the clip's own beats as the tracker's predicted beat is behind this
-    frame (its phase), within one frame."""
+    is as far past one of the clip's own beats (or, for a clip at half time, half-beats) as the
+    tracker's predicted beat is behind this frame (its phase), within one frame."""
     from realtime.audio import FileSource
     from realtime.engine import Engine
 
@@ -111,9 +111,10 @@ def test_clip_beats_land_on_the_trackers_beats_of_a_click_track(tmp_path):
     for k, (fired, phase, period, x, level) in enumerate(seen):
         if not fired or k < 3 * FPS:  # after lock-on
             continue
-        nearest = np.searchsorted(beats, x)                           # db frames past the nearest
-        nearest = nearest - 1 if x - beats[nearest - 1] < beats[nearest] - x else nearest  # clip beat
-        past_beat = x - beats[nearest]
+        at = np.searchsorted(beats, x, side="right") - 1  # the clip beat x is in; at half time
+        grid = min(level, 1.0) * (beats[at + 1] - beats[at])  # (level 1/2) every other live beat
+        past_beat = (x - beats[at]) % grid                     # falls half-way through a clip beat
+        past_beat -= grid if past_beat > grid / 2 else 0.0     # db frames past the nearest
         behind = (phase - (phase > 0.5)) * period * FPS               # frames past the live beat
         assert abs(past_beat - behind) <= 1.0, (k, past_beat, behind, level)
         checked += 1
@@ -123,24 +124,32 @@ def test_clip_beats_land_on_the_trackers_beats_of_a_click_track(tmp_path):
 def test_a_forced_switch_is_no_jump(runtime):
     """A style change switches clips at once, mid-beat; across the join the pose moves, and its
     velocity changes, no more than the captured dances' do from one frame to the next (what the
-    new clip does a few frames later is captured motion: a cha-cha kick can outpace a waltz)."""
-    runtime.reset(3)
-    switches, styles, poses = [], [], []
-    mel = np.zeros(80, np.float32)
-    for k in range(300):
-        style = "waltz" if k < 150 else "cha-cha"
-        poses.append(runtime.step(mel, BeatPhase(k % 12 == 0, (k % 12) / 12, 0.48), style))
-        switches.append(runtime.matcher.switches)
-        styles.append(runtime.matcher.db.meta["dance_styles"][runtime.matcher.source[0]])
-    poses = np.stack(poses)
-    assert set(styles[:150]) == {"waltz"} and set(styles[175:]) == {"cha-cha"}
-    switch = next(k for k in range(150, 175) if switches[k] > switches[k - 1])
-    assert switch % 12 not in (0, 11)  # mid-beat: a control change does not wait for the beat
+    new clip does a few frames later is captured motion: a cha-cha kick can outpace a waltz).
+    Six seeds, six joins: none beyond the captured dances' 99.9th percentile, and the typical one
+    well inside their 99.5th."""
     captured = [np.load(shared_path("data", "tang2018", "motion", f"{i}.npy")) for i in ("W_1", "C_1")]
-    for order in (1, 2):  # position, then velocity: poses[switch] is the first frame after the join
-        change = np.linalg.norm(np.diff(poses, order, axis=0), axis=-1).max(1)
-        real = np.concatenate([np.linalg.norm(np.diff(c, order, axis=0), axis=-1).max(1) for c in captured])
-        assert change[switch - order:switch + 1].max() <= np.percentile(real, 99.5), order
+    real = {order: np.concatenate([np.linalg.norm(np.diff(c, order, axis=0), axis=-1).max(1)
+                                   for c in captured]) for order in (1, 2)}
+    joins = {1: [], 2: []}
+    for seed in range(6):
+        runtime.reset(seed)
+        switches, styles, poses = [], [], []
+        mel = np.zeros(80, np.float32)
+        for k in range(300):
+            style = "waltz" if k < 150 else "cha-cha"
+            poses.append(runtime.step(mel, BeatPhase(k % 12 == 0, (k % 12) / 12, 0.48), style))
+            switches.append(runtime.matcher.switches)
+            styles.append(runtime.matcher.db.meta["dance_styles"][runtime.matcher.source[0]])
+        poses = np.stack(poses)
+        assert set(styles[:150]) == {"waltz"} and set(styles[175:]) == {"cha-cha"}
+        switch = next(k for k in range(150, 175) if switches[k] > switches[k - 1])
+        assert switch % 12 not in (0, 11)  # mid-beat: a control change does not wait for the beat
+        for order in (1, 2):  # position, then velocity: poses[switch] is the first frame after the join
+            change = np.linalg.norm(np.diff(poses, order, axis=0), axis=-1).max(1)
+            joins[order].append(change[switch - order:switch + 1].max())
+    for order in (1, 2):
+        assert max(joins[order]) <= np.percentile(real[order], 99.9), (order, joins[order])
+        assert np.median(joins[order]) <= 0.7 * np.percentile(real[order], 99.5), (order, joins[order])
 
 
 def test_style_and_energy_choose_the_clips(runtime):
