@@ -487,9 +487,13 @@ def record_video(show: Show, args: argparse.Namespace) -> None:
 
     if not show.stage.all_poses:
         return
-    render_poses(np.stack(show.stage.all_poses), fps=args.fps, pose_fps=args.fps,
-                 beats=show.stage.beat_times, audio=show.audio_path, out=args.record,
-                 progress=sys.stderr.isatty())
+    # Frame k is the dance as of its last sample, (k + 1) / fps (live, it shows then): in the
+    # video, where image i plays at i / fps, it is image k + 1 (the first image holds frame 0), and
+    # a beat that fired in it flashes then, or the dance would run a frame ahead of its sound.
+    poses = np.stack(show.stage.all_poses[:1] + show.stage.all_poses)
+    beats = [time_s + 1.0 / args.fps for time_s in show.stage.beat_times]
+    render_poses(poses, fps=args.fps, pose_fps=args.fps, beats=beats, audio=show.audio_path,
+                 out=args.record, progress=sys.stderr.isatty())
 
 
 def summary(result: dict, args: argparse.Namespace, feed=None) -> str:
