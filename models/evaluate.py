@@ -62,8 +62,9 @@ def summarise(dances: list[dict], reference_k: np.ndarray, reference_g: np.ndarr
     if reference_styles is not None and all("style_weights" in d for d in dances):
         mix = np.stack([c.mean(0) for d in dances for c in M.clips(d["style_weights"])])
         weights = M.style_matched_weights(reference_styles, mix)
-        matched_k = M.frechet_distance(feats_k, reference_k, weights)
-        matched_g = M.frechet_distance(feats_g, reference_g, weights)
+        if weights.sum() > 0:  # (none where the row dances only styles the reference lacks)
+            matched_k = M.frechet_distance(feats_k, reference_k, weights)
+            matched_g = M.frechet_distance(feats_g, reference_g, weights)
     per = lambda fn: float(np.nanmean([fn(d) for d in dances]))
     periods = [M.dominant_period_beats(d["positions"], float(np.median(np.diff(d["beats"]))))
                for d in dances]

@@ -53,7 +53,7 @@ def dance_to_audio(audio: str | Path, runtime: DanceRuntime, style, seed: int = 
                    sources: list | None = None, styles: list | None = None) -> tuple[np.ndarray, list]:
     """Poses [frames, 21, 3] (pose i at i / fps) and the frames on which the online tracker fired a
     beat, danced by the show's own engine (the one pipeline), as fast as it goes. `sources`, if given, receives
-    per frame the (training dance, database frame) the matcher played."""
+    per frame the (training dance, database frame) the matcher played, and `styles` the style weights danced."""
     source = FileSource(audio, block_size=block_size, realtime=False)
     runtime.reset(seed)
     engine = Engine(source, runtime, fps=runtime.meta["fps"], style=style)
