@@ -545,6 +545,11 @@ def main(argv: list[str] | None = None) -> int:
     except Interrupted as stop:
         print("choreo: interrupted", file=sys.stderr)
         return 128 + stop.args[0]
+    except ImportError as error:  # a signal during a C extension's import (onnxruntime's) reaches us
+        if not isinstance(error.__cause__, Interrupted):  # wrapped: "initialization failed"
+            raise
+        print("choreo: interrupted", file=sys.stderr)
+        return 128 + error.__cause__.args[0]
 
 
 def _main(argv: list[str] | None, running: list[Outcome]) -> int:
