@@ -57,7 +57,7 @@ def bar_positions(beats: np.ndarray, downbeats_file: Path, meter: int) -> np.nda
     return ((np.arange(len(beats)) - first) % meter + 1).astype(np.int8)
 
 
-def build(root: Path, ids: list[str] | None = None) -> MotionDatabase:
+def build(root: Path, ids: list[str] | None = None, snap_fraction: float = SNAP_FRACTION) -> MotionDatabase:
     """The database of the train split (or of the given train dances)."""
     train = load_dances(root, "train")
     if ids is not None:
@@ -83,7 +83,7 @@ def build(root: Path, ids: list[str] | None = None) -> MotionDatabase:
         limb = np.zeros(frames)
         limb[1:] = np.linalg.norm(body[1:, 1:] - body[:-1, 1:], axis=-1).mean(-1) * FPS
         minima = motion_beats(decode(dance.features, skeleton), FPS)  # as the database plays it
-        snapped = snapped_beats(dance.beats * FPS, motion_beats(dance.positions, FPS))  # as danced
+        snapped = snapped_beats(dance.beats * FPS, motion_beats(dance.positions, FPS), snap_fraction)
         kept = (snapped >= 1) & (snapped <= frames - 2)
         positions = snapped[kept]
         bars = bar_positions(dance.beats, root / "downbeats" / f"{dance.id}.txt", meters[dance.id])[kept]
@@ -145,10 +145,15 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--data", default=None, help="the tang2018 folder (default ../shared/data/tang2018)")
     p.add_argument("--out", default=str(DEFAULT_DATABASE))
+    p.add_argument("--snap-fraction", type=float, default=SNAP_FRACTION,
+                   help=f"move each beat to the capture's nearest speed minimum within this fraction of "
+                        f"a beat (0 = the annotated beats; default {SNAP_FRACTION})")
     args = p.parse_args(argv)
+    if not 0.0 <= args.snap_fraction < 0.5:
+        p.error("--snap-fraction must be in [0, 0.5)")
     began = time.time()
     try:
-        db = build(resolve_data_dir(args.data))
+        db = build(resolve_data_dir(args.data), snap_fraction=args.snap_fraction)
     except (DataMissing, OSError, ValueError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2

@@ -36,7 +36,7 @@ from models.data import DataMissing, load_dances, resolve_data_dir, style_vector
 from models.generate import dance_to_audio
 from realtime.dance import DEFAULT_MODEL, DanceModelError, DanceRuntime
 from realtime.dance.matcher import MatchWeights
-from realtime.dance.motion_db import MotionDatabase, MotionDatabaseError
+from realtime.dance.motion_db import DEFAULT_DATABASE, MotionDatabase, MotionDatabaseError
 from realtime.dance.planner import load_metadata
 from realtime.pose import Skeleton, decode, rotation_y
 
@@ -96,11 +96,11 @@ def summarise(dances: list[dict], reference_k: np.ndarray, reference_g: np.ndarr
     }
 
 
-def database_dances(train) -> list[dict]:
+def database_dances(train, path: Path = DEFAULT_DATABASE) -> list[dict]:
     """The motion database's own dances, played straight through forward kinematics: the best
     any output on the fixed skeleton can score (it has no marker noise, and mean bone lengths)."""
     try:
-        db = MotionDatabase.load()
+        db = MotionDatabase.load(path)
     except MotionDatabaseError:
         return []
     skeleton = Skeleton(lengths=db.meta["link_lengths"])
@@ -169,6 +169,7 @@ class Candidate:
     foot_pin: bool = True
     motion: str = "matched"
     weights: MatchWeights = MatchWeights()
+    database: Path = DEFAULT_DATABASE  # the matched path's motion database
     _runtimes: dict = field(default_factory=dict)
 
     @classmethod
@@ -230,7 +231,7 @@ class Candidate:
                                                beat_accent=load_metadata(path).get("beat_accent") or False
                                                if self.beat_accent == "model" else self.beat_accent,
                                                foot_pin=self.foot_pin, motion=self.motion,
-                                               match_weights=self.weights)
+                                               database=self.database, match_weights=self.weights)
         return self._runtimes[key]
 
 
@@ -421,6 +422,9 @@ def main(argv=None) -> int:
                    help="dance every song with this many seeds (seed, seed+1, ...) and pool the clips")
     p.add_argument("--out", default=None, help="JSON path (default: docs/evaluation/, beside the "
                    "docs that quote it: <first model>_eval.json, or comparison_eval.json for several)")
+    p.add_argument("--database", type=Path, default=DEFAULT_DATABASE,
+                   help="the matched path's motion database (default models/motion_db.npz; "
+                        "`python -m models.build_motion_db --out` builds others)")
     p.add_argument("--no-store", action="store_true", help="do not write metrics into the model JSON")
     args = p.parse_args(argv)
     if args.seeds < 1:
@@ -431,6 +435,8 @@ def main(argv=None) -> int:
     try:
         root = resolve_data_dir(args.data)
         candidates = [Candidate.parse(spec) for spec in specs]
+        for candidate in candidates:
+            candidate.database = args.database
         for candidate in candidates:
             for mode in ("bank", "generated", "off"):
                 for style in candidate.models:
@@ -455,7 +461,7 @@ def main(argv=None) -> int:
     ref_g = np.stack([M.geometric_features(c) for c in ref_clips])
     items = [{"audio": root / "audio" / f"{d.id}.ogg", "beats": d.beats, "style": d.style,
               "frames": d.frames} for d in valid]
-    database_rows = database_dances(train)
+    database_rows = database_dances(train, args.database)
     rows = {"ground truth (valid)": gt,
             "real-data floor (train dances)": [with_style({"positions": d.positions, "beats": d.beats},
                                                           d.style) for d in train],

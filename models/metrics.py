@@ -140,10 +140,9 @@ def style_matched_weights(reference_styles: np.ndarray, danced_styles: np.ndarra
     """Weights [N_ref] that give the reference clips (style weights [N_ref, S], one-hot for real
     dances) the style mix of the clips danced ([N, S], each clip's mean style weights).
 
-    A real dance of one style is far from a reference of all four (train rumba clips against all
-    train clips: FID_g 40, FID_k 59), so against the plain reference FID measures the style mix as
-    much as the dance; reweighted, it asks whether the dance looks like real dances of the styles
-    it dances."""
+    A real dance of one style is far from a reference of all four (docs/motion-matching.md, "A
+    style-matched FID"), so against the plain reference FID measures the style mix as much as the
+    dance; reweighted, it asks whether the dance looks like real dances of the styles it dances."""
     reference_styles = np.asarray(reference_styles, np.float64)
     mix = np.asarray(danced_styles, np.float64).mean(0)
     share = reference_styles.mean(0)
