@@ -17,9 +17,9 @@ import numpy as np
 from models.data import (FPS, STYLES, DataMissing, data_hash, fit_skeleton, git_revision, load_dances,
                          normalisation, read_manifest, resolve_data_dir)
 from models.metrics import motion_beats
-from realtime.dance.motion_db import (DEFAULT_DATABASE, FEATURE_DIMS, MATCH_FEATURES, MotionDatabase,
-                                      MusicSummary, beat_hits, body_joints, foot_contacts, future_trajectory,
-                                      grounded, match_vector)
+from realtime.dance.motion_db import (DEFAULT_DATABASE, FEATURE_DIMS, MATCH_FEATURES, POSE_DIMS,
+                                      MotionDatabase, MusicSummary, beat_hits, body_joints, copy_groups,
+                                      foot_contacts, future_trajectory, grounded, match_vector)
 from realtime.pose import decode, heading
 
 
@@ -66,7 +66,7 @@ def build(root: Path, ids: list[str] | None = None, snap_fraction: float = SNAP_
     pose_mean, pose_std, _, _ = normalisation(train)
     features, contacts, trajectory, dance_of_frame = [], [], [], []
     beats: dict[str, list] = {k: [] for k in ("frame", "dance", "style", "period", "match", "music",
-                                               "speed", "next_pose", "has_next", "bar", "hit")}
+                                               "speed", "pose", "next_pose", "has_next", "bar", "hit")}
     meters = {row["id"]: int(row["beats_per_bar"]) for row in read_manifest(root)}
     offset = 0
     for index, dance in enumerate(train):
@@ -100,6 +100,7 @@ def build(root: Path, ids: list[str] | None = None, snap_fraction: float = SNAP_
             beats["music"].append(music[at])
             end = int(round(nxt)) if nxt is not None else at + 1
             beats["speed"].append(limb[at:end + 1].mean())
+            beats["pose"].append(dance.features[at])
             beats["next_pose"].append(dance.features[int(round(nxt)) if nxt is not None else at])
             beats["has_next"].append(nxt is not None)
             beats["bar"].append(bars[k])
@@ -116,9 +117,11 @@ def build(root: Path, ids: list[str] | None = None, snap_fraction: float = SNAP_
         scale[start:start + width] = match[:, start:start + width].std(0).mean() + 1e-6
         start += width
     music = np.asarray(beats["music"], np.float32)
+    normalised = lambda poses: ((np.asarray(poses, np.float32) - pose_mean) / pose_std)[:, :POSE_DIMS]
+    copies = copy_groups(normalised(beats["pose"]), normalised(beats["next_pose"]), style)
     meta = {"styles": list(STYLES), "fps": FPS, "dance_ids": [d.id for d in train],
             "dance_styles": [d.style for d in train],
-            "frames": int(offset), "beats": int(len(style)),
+            "frames": int(offset), "beats": int(len(style)), "motions": int(len(np.unique(copies))),
             "meters": {name: 3 if name == "waltz" else 4 for name in STYLES},
             "link_lengths": [float(x) for x in skeleton.lengths],
             "match_features": {name: FEATURE_DIMS[name] for name in MATCH_FEATURES},
@@ -137,6 +140,7 @@ def build(root: Path, ids: list[str] | None = None, snap_fraction: float = SNAP_
         beat_hit=np.asarray(beats["hit"], np.float32),
         beat_next_pose=np.asarray(beats["next_pose"], np.float32),
         has_next=np.asarray(beats["has_next"], bool), beat_bar=np.asarray(beats["bar"], np.int8),
+        beat_copy=copies,
         pose_mean=pose_mean.astype(np.float32), pose_std=pose_std.astype(np.float32),
         match_scale=scale, music_mean=music.mean(0), music_std=music.std(0) + 1e-3)
 
@@ -161,7 +165,7 @@ def main(argv=None) -> int:
     db.meta["build_seconds"] = round(time.time() - began, 1)
     db.save(out)
     print(f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB): {db.meta['frames']} frames, "
-          f"{db.meta['beats']} beats from {len(db.dance_ids)} train dances in {db.meta['build_seconds']} s")
+          f"{db.meta['beats']} beats ({db.meta['motions']} distinct motions) from {len(db.dance_ids)} train dances in {db.meta['build_seconds']} s")
     return 0
 
 

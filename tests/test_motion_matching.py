@@ -79,6 +79,24 @@ def test_database_build_is_deterministic(tmp_path):
         MotionDatabase.load(tmp_path / "absent.npz")
 
 
+def test_copies_of_one_captured_motion_share_a_number():
+    """Clips of one style with the same start and end poses are one motion, and so is a chain of
+    them; another style, or another end, is another; the shipped database counts its motions."""
+    from realtime.dance.motion_db import COPY_TOLERANCE, POSE_DIMS, copy_groups
+
+    rng = np.random.default_rng(0)
+    start, end = rng.normal(size=(6, POSE_DIMS)), rng.normal(size=(6, POSE_DIMS))
+    start[1], end[1] = start[0] + 0.5 * COPY_TOLERANCE, end[0]        # a copy of clip 0
+    start[2], end[2] = start[1] + 0.9 * COPY_TOLERANCE, end[1]        # a copy of the copy
+    start[3], end[3] = start[0], end[0] + 3 * COPY_TOLERANCE          # same start, another end
+    start[4], end[4] = start[0], end[0]                               # the same, in another style
+    style = np.array([0, 0, 0, 0, 1, 0])
+    assert copy_groups(start, end, style).tolist() == [0, 0, 0, 3, 4, 5]
+    db = MotionDatabase.load(DEFAULT_DATABASE)
+    assert len(np.unique(db.beat_copy)) == db.meta["motions"] < len(db.beat_copy)
+    assert (db.beat_style == db.beat_style[db.beat_copy]).all()  # a motion's number is a clip of it
+
+
 def test_clip_beats_land_on_the_trackers_beats_of_a_click_track(tmp_path):
     """Through the show's engine: on each frame where the tracker fires, the database frame played
     is as far past one of the clip's own beats (or, for a clip at half time, half-beats) as the
@@ -173,7 +191,7 @@ def test_style_and_energy_choose_the_clips(runtime):
 
 def test_ten_minutes_neither_freeze_nor_loop(runtime):
     """10 minutes on one beat: no freeze, no verbatim copy of one training dance over 8 s, and no
-    clip played again within a minute."""
+    captured motion (a clip, or its copy in another dance) played again within a minute."""
     from models.evaluate import longest_copy_s
 
     runtime.reset(1)
@@ -187,9 +205,9 @@ def test_ten_minutes_neither_freeze_nor_loop(runtime):
     starts = np.flatnonzero(np.diff(clip) != 0) + 1
     played: dict[int, int] = {}
     for frame in starts:
-        c = int(clip[frame])
-        assert frame - played.get(c, -10 ** 9) >= 60 * FPS, "a clip came back within a minute"
-        played[c] = frame
+        motion = int(db.beat_copy[clip[frame]])
+        assert frame - played.get(motion, -10 ** 9) >= 60 * FPS, "a captured motion came back within a minute"
+        played[motion] = frame
     body = poses - poses[:, :1]
     minute = 60 * FPS
     speeds = [M.mean_joint_speed(body[i:i + minute]).mean() for i in range(0, len(body), minute)]

@@ -27,10 +27,11 @@ whose terms are in `MatchWeights`:
 - jitter: a seeded tie-breaker, so seeds dance differently.
 
 The natural continuation of the clip playing is a candidate like any other (it usually wins on
-continuity). Variety: a clip played within REUSE_WINDOW_S is not chosen again, and after
-MAX_VERBATIM_S of one training dance played straight the continuation (and its verbatim copies in
-other dances: the data reuse motion across dances) is barred. A switch is seamless by
-inertialization (realtime/dance/inertialize.py).
+continuity). Variety: a captured motion played within REUSE_WINDOW_S is not chosen again (the
+data reuse motion across dances: a clip and its copies in other dances are one motion,
+`beat_copy` in the database), and after MAX_VERBATIM_S of one training dance played straight the
+continuation and its copies are barred. A switch is seamless by inertialization
+(realtime/dance/inertialize.py).
 """
 
 from __future__ import annotations
@@ -41,11 +42,10 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 from realtime.dance.inertialize import InertialOffset
-from realtime.dance.motion_db import (FEATURE_DIMS, FEATURE_WEIGHTS, MATCH_FEATURES, MotionDatabase,
-                                      match_vector)
+from realtime.dance.motion_db import (FEATURE_DIMS, FEATURE_WEIGHTS, MATCH_FEATURES, POSE_DIMS,
+                                      MotionDatabase, match_vector)
 from realtime.pose import FEATURES, TURN, VELOCITY, Skeleton
 
-POSE_DIMS = FEATURES - 3      # link directions + height: what the planner's proposal is compared on
 TEMPO_RANGE = 1.35            # a clip plays at 0.74..1.35 x its captured speed
 LEVELS = (0.5, 1.0, 2.0)      # clip beats per live beat
 CATCH_UP = 2.5                # the cursor moves at most this x (and at least 1/2 x) the nominal rate
@@ -53,7 +53,6 @@ CATCH_UP_FRAMES = 4.0         # a phase correction is caught up geometrically, 1
 MAX_SPEED = 1.6               # and never by playing the capture faster than this (acceleration ~ speed^2)
 REUSE_WINDOW_S = 60.0
 MAX_VERBATIM_S = 8.0
-DUPLICATE_Z = 0.1             # beat poses this close (mean |z|) are the same captured motion
 FIRST_CHOICES = 16            # a dance starts from one of this many best clips, picked by the seed
 PLANNER_FINALISTS = 512       # the planner's exact term is priced for the clips cheapest on its estimate
 GAUSS_L1_OVER_L2 = math.sqrt(2.0 / math.pi)
@@ -99,6 +98,7 @@ class MotionMatcher:
         self._music_sq = (self._music ** 2).sum(1)
         self._next_z = ((db.beat_next_pose - db.pose_mean) / db.pose_std)[:, :POSE_DIMS].astype(np.float32)
         self._next_sq = (self._next_z ** 2).sum(1)
+        self._motion = db.beat_copy.astype(np.int64)  # which captured motion each clip is
         self._log_period = np.log(np.maximum(db.beat_period, 1e-3)).astype(np.float64)
         style_hit = np.zeros(len(db.styles))  # the beat term is relative to the style's own clips:
         for s in np.unique(db.beat_style):    # cha-cha hits its beats more squarely than the rest,
@@ -117,7 +117,7 @@ class MotionMatcher:
             self.seed = seed
         self._rng = np.random.default_rng((self.seed, 7))
         self._offset.reset()
-        self._last_used = np.full(len(self._frames), -np.inf)
+        self._last_used = np.full(len(self._frames), -np.inf)  # per captured motion
         self.clip: int | None = None        # the beat index whose clip plays
         self._level = 1.0
         self._u = 0.0                         # position in the clip, 0..1 (clip beats)
@@ -179,7 +179,7 @@ class MotionMatcher:
         style = np.asarray(style, np.float64)
         style_cost = w.style * (1.0 - style / max(style.max(), 1e-9))
         allowed = self.db.has_next & (warp <= math.log(TEMPO_RANGE))
-        recent = self._last_used > self.frame - REUSE_WINDOW_S * self.fps
+        recent = self._last_used[self._motion] > self.frame - REUSE_WINDOW_S * self.fps
         if natural is not None:
             recent[natural] = False
         for narrower in (~recent, style_cost[self.db.beat_style] <= 0.5 * w.style):
@@ -242,7 +242,7 @@ class MotionMatcher:
             x = self._frames[natural]
             same = (self.db.beat_dance == self.db.beat_dance[natural]) & \
                 (np.abs(self._frames - x) < MAX_VERBATIM_S * self.fps)
-            copies = np.abs(self._next_z - self._next_z[natural]).mean(1) < DUPLICATE_Z
+            copies = self._motion == self._motion[natural]
             barred = np.where(same | copies, np.inf, cost)
             if np.isfinite(barred).any():
                 cost = barred
@@ -274,11 +274,11 @@ class MotionMatcher:
         playing_on = self._continuation(mid_clip)
         playing_on = self.clip if playing_on is None else playing_on
         duplicate = self.clip is not None and not natural and \
-            np.abs(self._next_z[clip] - self._next_z[playing_on]).mean() < DUPLICATE_Z
+            self._motion[clip] == self._motion[playing_on]
         if not (natural or duplicate):
             self._run_frames = 0
         self.clip, self._level, self._u = clip, level, u
-        self._last_used[clip] = self.frame
+        self._last_used[self._motion[clip]] = self.frame
 
     def process(self, fired: bool, phase: float, period_s: float, style: np.ndarray,
                 energy: float = 1.0, music: np.ndarray | None = None,

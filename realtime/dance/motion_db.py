@@ -5,8 +5,9 @@ the runtime with numpy only. Per frame: the pose features of realtime.pose (head
 unit vectors, pelvis height, root velocity and turn: what playback feeds forward kinematics), foot
 contacts and the root's future trajectory. Per beat of the dataset's beat files (a clip runs from
 one beat to the next): where it lies, its dance and style, its tempo, its matching features, the
-music heard up to it, its liveliness, how squarely the dance it starts stops on the beat, and the
-pose at the next beat (what the planner proposes).
+music heard up to it, its liveliness, how squarely the dance it starts stops on the beat, the
+pose at the next beat (what the planner proposes) and which captured motion it is (the dances reuse
+stretches of capture: clips that are one motion share a number, so variety counts motions, not files).
 
 The functions here are the one definition of every matching feature, used by the builder on the
 data and by the matcher on the live pose, in the spirit of orangeduck's Motion-Matching: each
@@ -25,7 +26,7 @@ import numpy as np
 
 from realtime.pose import FEATURES, HEIGHT, TURN, VELOCITY, Skeleton, body_positions
 
-FORMAT = "choreo-motion-db-v1"
+FORMAT = "choreo-motion-db-v2"
 DEFAULT_DATABASE = Path(__file__).resolve().parents[2] / "models" / "motion_db.npz"
 
 # joints of the matching features (skeleton.json order)
@@ -37,6 +38,8 @@ CONTACT_HEIGHT = 0.10      # a foot is on the floor when its toe is this low (m)
 CONTACT_SPEED = 0.02       # ... and moves less than this per frame (m)
 HIT_SIGMA = 1.5            # frames: how near a beat the motion's speed minimum must fall to hit it
 HIT_BEATS = 8              # a clip's hit is that of the stretch it starts (its continuations play on)
+POSE_DIMS = FEATURES - 3   # link directions + height: the pose, without the root's motion
+COPY_TOLERANCE = 0.1       # clips whose start and end poses lie this close (mean |z|) are one motion
 
 
 class MotionDatabaseError(RuntimeError):
@@ -181,6 +184,35 @@ class MusicSummary:
         return np.concatenate([self._level, self._flux])
 
 
+def copy_groups(start: np.ndarray, end: np.ndarray, style: np.ndarray,
+                tolerance: float = COPY_TOLERANCE) -> np.ndarray:
+    """Per clip, the number of the captured motion it is: clips of one style whose start and end
+    poses ([B, POSE_DIMS], normalised) both lie within `tolerance` (mean |z|) are one motion, and
+    so is a chain of them; numbered by the motion's first clip. The Tang 2018 dances reuse
+    stretches of capture (runs of 100-300 identical frames across dances, its README says): a
+    variety rule that counts clips would let one motion come back from another file every few
+    seconds (docs/motion-matching.md, "Variety")."""
+    parent = np.arange(len(start))
+
+    def root(i: int) -> int:
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+
+    for s in np.unique(style):
+        members = np.flatnonzero(style == s)
+        for first in range(0, len(members), 256):  # blocks of 256 rows: a few tens of MB at a time
+            block = members[first:first + 256]
+            near = (np.abs(start[block, None] - start[None, members]).mean(-1) < tolerance) & \
+                (np.abs(end[block, None] - end[None, members]).mean(-1) < tolerance)
+            for i, j in zip(*np.nonzero(near)):
+                a, b = root(int(block[i])), root(int(members[j]))
+                if a != b:
+                    parent[max(a, b)] = min(a, b)
+    return np.array([root(i) for i in range(len(start))], np.int32)
+
+
 @dataclass
 class MotionDatabase:
     """The arrays of one database (see the module doc); `load` checks it against its metadata."""
@@ -201,6 +233,7 @@ class MotionDatabase:
     beat_next_pose: np.ndarray  # [B, 64] features at the next beat
     has_next: np.ndarray        # [B] bool: the next beat is in the same dance
     beat_bar: np.ndarray        # [B] 1..meter: the beat's place in its bar (0: the dance has no bars)
+    beat_copy: np.ndarray       # [B] int: the captured motion of the clip (`copy_groups`)
     pose_mean: np.ndarray       # [64] the planners' pose normalisation (train statistics)
     pose_std: np.ndarray        # [64]
     match_scale: np.ndarray     # [28] per-dim scale: each group's spread over the database
@@ -209,7 +242,7 @@ class MotionDatabase:
 
     ARRAYS = ("features", "contacts", "trajectory", "dance_of_frame", "beat_frame", "beat_dance",
               "beat_style", "beat_period", "beat_match", "beat_music", "beat_energy", "beat_hit",
-              "beat_next_pose", "has_next", "beat_bar", "pose_mean", "pose_std", "match_scale", "music_mean",
+              "beat_next_pose", "has_next", "beat_bar", "beat_copy", "pose_mean", "pose_std", "match_scale", "music_mean",
               "music_std")
 
     @property
@@ -247,7 +280,8 @@ class MotionDatabase:
         except (json.JSONDecodeError, UnicodeDecodeError) as error:
             raise MotionDatabaseError(f"corrupt motion database metadata {meta_path}: {error}") from None
         if not isinstance(meta, dict) or meta.get("format") != FORMAT:
-            raise MotionDatabaseError(f"{meta_path} is not a {FORMAT} description")
+            raise MotionDatabaseError(f"{meta_path} is not a {FORMAT} description (an older "
+                                      f"database? rebuild it with `python -m models.build_motion_db`)")
         if hashlib.sha256(path.read_bytes()).hexdigest() != meta.get("sha256"):
             raise MotionDatabaseError(f"corrupt motion database {path}: sha256 does not match "
                                       f"{meta_path.name}")
