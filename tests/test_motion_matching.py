@@ -52,6 +52,12 @@ def test_shipped_database_is_train_only_and_checked_on_load(tmp_path):
     assert "\n" not in str(error.value)
     with pytest.raises(DanceModelError, match="not found"):
         DanceRuntime(motion="matched", database=tmp_path / "absent.npz")
+    older = tmp_path / "older.npz"  # a database of the format before (no motion numbers)
+    older.write_bytes(DEFAULT_DATABASE.read_bytes())
+    older.with_suffix(".json").write_text(json.dumps(dict(meta, format="choreo-motion-db-v1")))
+    with pytest.raises(DanceModelError, match="rebuild it with `python -m models.build_motion_db`") as error:
+        DanceRuntime(motion="matched", database=older)
+    assert "\n" not in str(error.value)
 
 
 def test_database_build_is_deterministic(tmp_path):
