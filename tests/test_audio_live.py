@@ -118,10 +118,10 @@ def test_click_track_arrives_in_order_bit_exact_and_is_tracked(live_source, jack
     # (beat positions mapped back to the song through the period alignment, so drops do not count).
     tracker = BeatTracker(RATE)
     states = [s for b in blocks for s in tracker.process(b.samples, b.start)]
-    # A clean take is tracked at 120 BPM; a lost period can flip a click track to half time for
-    # good (both levels fit its clicks: docs/beats.md, known weak spots), so a take with glitches
-    # may be at 60, never anywhere else.
-    levels = (BPM,) if not glitches else (BPM, BPM / 2)
+    # Both levels fit an unaccented click track, and which one the tracker holds depends on where
+    # in its hop grid the stream starts (8 of 60 start offsets end at 60 BPM offline, no period
+    # lost; a lost period can flip it too: docs/beats.md, known weak spots): 120 or 60, nothing else.
+    levels = (BPM, BPM / 2)
     tempo = min(levels, key=lambda level: abs(states[-1].bpm - level))
     assert abs(states[-1].bpm - tempo) / tempo <= 0.01, (states[-1].bpm, glitches)
     fired = np.array([s.beat_sample for s in states if s.beat], dtype=np.int64) - offset
