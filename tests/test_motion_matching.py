@@ -58,6 +58,12 @@ def test_shipped_database_is_train_only_and_checked_on_load(tmp_path):
     with pytest.raises(DanceModelError, match="rebuild it with `python -m models.build_motion_db`") as error:
         DanceRuntime(motion="matched", database=older)
     assert "\n" not in str(error.value)
+    broken = MotionDatabase.load(DEFAULT_DATABASE)  # a motion number that is no clip, sha256 and all
+    broken.beat_copy = broken.beat_copy.copy()
+    broken.beat_copy[5] = len(broken.beat_copy)
+    broken.save(tmp_path / "broken.npz")
+    with pytest.raises(DanceModelError, match="wrong array shapes"):
+        DanceRuntime(motion="matched", database=tmp_path / "broken.npz")
 
 
 def test_database_build_is_deterministic(tmp_path):

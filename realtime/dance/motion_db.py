@@ -242,8 +242,8 @@ class MotionDatabase:
 
     ARRAYS = ("features", "contacts", "trajectory", "dance_of_frame", "beat_frame", "beat_dance",
               "beat_style", "beat_period", "beat_match", "beat_music", "beat_energy", "beat_hit",
-              "beat_next_pose", "has_next", "beat_bar", "beat_copy", "pose_mean", "pose_std", "match_scale", "music_mean",
-              "music_std")
+              "beat_next_pose", "has_next", "beat_bar", "beat_copy", "pose_mean", "pose_std", "match_scale",
+              "music_mean", "music_std")
 
     @property
     def styles(self) -> list[str]:
@@ -293,7 +293,10 @@ class MotionDatabase:
         arrays["features"] = arrays["features"].astype(np.float32)
         arrays["trajectory"] = arrays["trajectory"].astype(np.float32)
         db = cls(meta, **arrays)
-        if db.features.shape[1:] != (FEATURES,) or len(db.beat_frame) != len(db.beat_next_pose):
+        beats = len(db.beat_frame)
+        motions = db.beat_copy
+        if db.features.shape[1:] != (FEATURES,) or len(db.beat_next_pose) != beats or \
+                motions.shape != (beats,) or (beats and not 0 <= motions.min() <= motions.max() < beats):
             raise MotionDatabaseError(f"motion database {path} has the wrong array shapes")
         if skeleton is not None and not np.allclose(meta["link_lengths"], skeleton.lengths, atol=1e-4):
             raise MotionDatabaseError(f"motion database {path} was built for other link lengths than "
