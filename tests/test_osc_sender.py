@@ -96,16 +96,22 @@ def test_unreachable_port_is_counted_not_raised() -> None:
     listening = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     listening.bind(("127.0.0.1", 0))
     try:
+        sent = 0
         with OscFeed([f"127.0.0.1:{port}", listening.getsockname()]) as feed:
-            for frame in make_frames(6):
+            # until two refusals are counted (the kernel can hold back an ICMP error for a while:
+            # a clean-clone CI run once saw none in the first 6 sends), at most 1 s of frames
+            for frame in make_frames(200):
                 feed.process(frame)
+                sent += 1
                 time.sleep(0.005)  # let the ICMP error come back before the next send
+                if feed.stats[0].refused >= 2 and sent >= 6:
+                    break
             dead, alive = feed.stats
         assert dead.refused >= 2 and dead.errors == dead.refused
-        assert dead.packets + dead.refused == 6  # each refused send is one frame lost, nothing raised
+        assert dead.packets + dead.refused == sent  # each refused send is one frame lost, nothing raised
         assert "refused" in dead.last_error.lower()
-        assert alive.errors == 0 and alive.packets == 6
-        assert sum(len(listening.recv(2048)) for _ in range(6)) == alive.bytes
+        assert alive.errors == 0 and alive.packets == sent
+        assert sum(len(listening.recv(2048)) for _ in range(sent)) == alive.bytes
     finally:
         listening.close()
 
