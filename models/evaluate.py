@@ -35,7 +35,7 @@ from models import metrics as M
 from models.data import DataMissing, load_dances, resolve_data_dir, style_vector
 from models.generate import dance_to_audio
 from realtime.dance import DEFAULT_MODEL, DanceModelError, DanceRuntime
-from realtime.dance.matcher import MatchWeights
+from realtime.dance.matcher import REUSE_WINDOW_S, MatchWeights
 from realtime.dance.motion_db import DEFAULT_DATABASE, MotionDatabase, MotionDatabaseError
 from realtime.dance.planner import load_metadata
 from realtime.pose import Skeleton, decode, rotation_y
@@ -89,6 +89,9 @@ def summarise(dances: list[dict], reference_k: np.ndarray, reference_g: np.ndarr
         "peak_acceleration": per(lambda d: M.peak_acceleration(d["positions"])),
         "longest_copy_s": max([c for c in (d.get("longest_copy_s", float("nan")) for d in dances)
                                if np.isfinite(c)], default=float("nan")),
+        "motion_comebacks_pct": 100.0 * sum(d["motion_comebacks"] for d in dances) /
+        max(sum(d["motion_starts"] for d in dances), 1) if all("motion_starts" in d for d in dances)
+        else float("nan"),
         "acf_period_beats_median": float(np.median(periods)) if len(periods) else float("nan"),
         "acf_period_near_integer_beats": float(np.mean(np.abs(periods - np.round(periods)) < 0.15))
         if len(periods) else float("nan"),
@@ -245,6 +248,30 @@ def longest_copy_s(sources: list[tuple[int, float]]) -> float:
     return (best + 1) / FPS if sources else float("nan")
 
 
+def motion_repeats(sources: list[tuple[int, float]], db: MotionDatabase,
+                   window_s: float = REUSE_WINDOW_S, gap_s: float = 0.5) -> tuple[int, int]:
+    """(captured motions started, of them comebacks): a comeback is a motion (the database's
+    `beat_copy`: the dances reuse capture across files) that starts on screen within `window_s`
+    of its last start (the matcher's reuse window) after at least `gap_s` off screen: what an
+    audience sees as a move repeated. (Back within 0.5 s is the clip playing re-entered at a
+    switch, not a repeat.)"""
+    frames = np.asarray([x for _, x in sources], np.float64)
+    clips = np.clip(np.searchsorted(db.beat_frame, frames, side="right") - 1, 0, len(db.beat_frame) - 1)
+    motions = db.beat_copy[clips].tolist()
+    last_start: dict[int, int] = {}
+    last_shown: dict[int, int] = {}
+    starts = comebacks = 0
+    for frame, motion in enumerate(motions):
+        if frame == 0 or motion != motions[frame - 1]:
+            starts += 1
+            if frame - last_start.get(motion, -10 ** 9) < window_s * FPS and \
+                    frame - 1 - last_shown[motion] >= gap_s * FPS:
+                comebacks += 1
+            last_start[motion] = frame
+        last_shown[motion] = frame
+    return starts, comebacks
+
+
 def generate_rows(candidate: Candidate, items, seeds: list[int], style_choice: str | None) -> dict[str, list[dict]]:
     """items: dicts with audio, beats, style, frames. Rows: matched, the model fed the next item's
     song (scored against this item's beats: the control that shows the dance follows the music);
@@ -280,10 +307,13 @@ def generate_rows(candidate: Candidate, items, seeds: list[int], style_choice: s
                     more[..., [0, 2]] += poses[-1:, :1, [0, 2]] - more[:1, :1, [0, 2]]
                     poses = np.concatenate([poses, more])
                     repeat += 1
-                rows.setdefault(name, []).append(
-                    {"positions": poses, "beats": item["beats"],
-                     "style_weights": np.asarray(styles, np.float32)[:len(poses)],
-                     "longest_copy_s": longest_copy_s(sources) if sources else float("nan")})
+                entry = {"positions": poses, "beats": item["beats"],
+                         "style_weights": np.asarray(styles, np.float32)[:len(poses)],
+                         "longest_copy_s": longest_copy_s(sources) if sources else float("nan")}
+                if sources:
+                    entry["motion_starts"], entry["motion_comebacks"] = \
+                        motion_repeats(sources, runtime_.matcher.db)
+                rows.setdefault(name, []).append(entry)
     return rows
 
 
@@ -329,6 +359,8 @@ def long_run(runtime, audio_paths: list[Path], minutes: float, style: str, seed:
             "energy_last_over_first": round(energy[-1] / energy[0], 3) if energy and energy[0] else None,
             "freeze_rate": M.freeze_rate(poses), "beats_fired": len(fired),
             "longest_copy_s": longest_copy_s(sources) if sources else None,
+            **(dict(zip(("motion_starts", "motion_comebacks"), motion_repeats(sources, runtime.matcher.db)))
+               if sources else {}),
             "clip_switches": runtime.matcher.switches if runtime.matcher is not None else None,
             "style": style or "the show's default",
             "generation_wall_s": round(seconds, 1)}
@@ -348,7 +380,10 @@ scored against beats moved by half a beat (the control: a dance that follows the
 there). PFC = EDGE's foot-contact score (m/frame). skate = fraction of floor-contact frames (foot
 < 10 cm) whose foot slides > 0.3 m/s. bone err = mean relative link-length deviation from the fixed
 skeleton. freeze = fraction of 2 s windows with mean joint speed < 1 cm/s. limb speed = mean speed
-of the joints relative to the pelvis (the body's own motion, without travel). ACF period = lag of the
+of the joints relative to the pelvis (the body's own motion, without travel). "Motions back < 60 s"
+= the share of captured motions started (the database's copy groups: the dances reuse capture
+across files) that had started within the last 60 s and been off screen at least 0.5 s since
+(models.evaluate.motion_repeats). ACF period = lag of the
 highest autocorrelation peak of body-frame joint motion, in beats (real ballroom: 2 cha-cha/rumba,
 3 waltz, 6 tango); "ACF ≈ int" = fraction of dances whose period is within 0.15 of a whole beat
 count."""
@@ -357,11 +392,11 @@ count."""
 def markdown_table(rows: dict[str, dict], title: str) -> str:
     cols = ["FID_k", "FID_g", "FID_k_style_matched", "FID_g_style_matched", "Div_k", "Div_g", "BAS", "BAS_half_beat_shift", "PFC", "foot_skating",
             "feet_off_floor", "peak_acceleration", "bone_length_error", "freeze_rate", "mean_joint_speed",
-            "limb_speed", "hand_speed", "longest_copy_s", "acf_period_beats_median",
+            "limb_speed", "hand_speed", "longest_copy_s", "motion_comebacks_pct", "acf_period_beats_median",
             "acf_period_near_integer_beats"]
     heads = ["FID_k", "FID_g", "FID_k style-matched", "FID_g style-matched", "Div_k", "Div_g", "BAS", "BAS ½-beat", "PFC", "skate", "feet up",
              "peak acc m/s²", "bone err", "freeze", "speed m/s", "limb speed m/s", "hand speed m/s",
-             "longest copy s", "ACF period (beats)", "ACF ≈ int"]
+             "longest copy s", "motions back < 60 s %", "ACF period (beats)", "ACF ≈ int"]
     lines = [f"**{title}**", "", "| row | " + " | ".join(heads) + " |",
              "|---|" + "---|" * len(heads)]
     for name, values in rows.items():
@@ -395,6 +430,8 @@ def facts_table(facts: list[dict]) -> str:
 def long_run_line(label: str, lr: dict) -> str:
     return (f"**Long run, {label}**: {lr['minutes']} min in one stream (valid songs looped, style "
             f"{lr['style']}): longest copy {lr['longest_copy_s']} s, clip switches {lr['clip_switches']}, "
+            f"captured motions started {lr.get('motion_starts')}, of them back within "
+            f"{REUSE_WINDOW_S:.0f} s {lr.get('motion_comebacks')}, "
             f"finite {lr['finite']}, recoveries {lr['recoveries']}, stall kicks {lr['stall_kicks']}, "
             f"max joint distance from pelvis "
             f"{lr['max_joint_distance_from_pelvis_m']:.2f} m, pelvis height "

@@ -204,7 +204,7 @@ def test_style_and_energy_choose_the_clips(runtime):
 def test_ten_minutes_neither_freeze_nor_loop(runtime):
     """10 minutes on one beat: no freeze, no verbatim copy of one training dance over 8 s, and no
     captured motion (a clip, or its copy in another dance) played again within a minute."""
-    from models.evaluate import longest_copy_s
+    from models.evaluate import longest_copy_s, motion_repeats
 
     runtime.reset(1)
     sources: list = []
@@ -212,18 +212,30 @@ def test_ten_minutes_neither_freeze_nor_loop(runtime):
     assert np.isfinite(poses).all()
     assert M.freeze_rate(poses) == 0.0
     assert longest_copy_s(sources) <= 8.0
-    db = runtime.matcher.db
-    clip = np.searchsorted(db.beat_frame, np.asarray([x for _, x in sources]), side="right") - 1
-    starts = np.flatnonzero(np.diff(clip) != 0) + 1
-    played: dict[int, int] = {}
-    for frame in starts:
-        motion = int(db.beat_copy[clip[frame]])
-        assert frame - played.get(motion, -10 ** 9) >= 60 * FPS, "a captured motion came back within a minute"
-        played[motion] = frame
+    starts, comebacks = motion_repeats(sources, runtime.matcher.db)
+    assert starts > 10 * 60 * FPS / 13 / 2  # a new captured motion at least every other beat
+    assert comebacks == 0, "a captured motion came back within a minute"
     body = poses - poses[:, :1]
     minute = 60 * FPS
     speeds = [M.mean_joint_speed(body[i:i + minute]).mean() for i in range(0, len(body), minute)]
     assert min(speeds) > 0.5 * max(speeds)  # it keeps dancing, minute after minute
+
+
+def test_motion_repeats_counts_a_motion_back_on_screen_within_the_window(runtime):
+    """A comeback is a captured motion (a copy in another dance counts) starting again within 60 s
+    of its last start, after 0.5 s or more off screen; a re-entry under 0.5 s, or one after a
+    minute, is not."""
+    from models.evaluate import motion_repeats
+
+    db = runtime.matcher.db
+    first = 0
+    copy = next(i for i in range(len(db.beat_copy)) if db.beat_copy[i] == db.beat_copy[first]
+                and db.beat_dance[i] != db.beat_dance[first])  # the same capture in another dance
+    other = next(i for i in range(len(db.beat_copy)) if db.beat_copy[i] != db.beat_copy[first])
+    shown = lambda clip, frames: [(int(db.beat_dance[clip]), float(db.beat_frame[clip]))] * frames
+    assert motion_repeats(shown(first, 10) + shown(other, 5 * FPS) + shown(copy, 10), db) == (3, 1)
+    assert motion_repeats(shown(first, 10) + shown(other, 5) + shown(first, 10), db) == (3, 0)
+    assert motion_repeats(shown(first, 10) + shown(other, 60 * FPS) + shown(first, 10), db) == (3, 0)
 
 
 def test_clip_beats_come_back_onto_the_live_beats_after_the_tracker_changes_level():
