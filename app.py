@@ -371,7 +371,7 @@ def report(show: Show, args: argparse.Namespace, wall_s: float) -> dict:
         "style_timeline": list(stats.style_timeline), "fps": args.fps, "frames": stats.frames,
         "danced_seconds": round(seconds, 2), "beats": stats.beats,
         "tempo_bpm": round(stats.last_bpm, 1), "idle_frames": stats.idle_frames,
-        "pace": "real time" if paced else "as fast as it goes", "resets": stats.resets,
+        "pace": "real time" if paced else "as fast as it goes", "resets": stats.resets, "songs": stats.songs,
         "sink_errors": stats.sink_errors, "wall_seconds": round(wall_s, 2),
         "realtime_factor": round(seconds / wall_s, 1) if wall_s > 0 else None,
         "input_health": health, "model_recoveries": show.engine.runtime.recoveries,

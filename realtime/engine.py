@@ -67,6 +67,7 @@ class EngineStats:
     idle_frames: int = 0
     deadline_misses: int = 0
     resets: int = 0
+    songs: int = 0  # new-song cues (OSC) the style recogniser took
     # The latest 100k frame costs (over an hour at 25 fps): bounded, so a long show stays flat.
     frame_costs_us: deque[float] = field(default_factory=lambda: deque(maxlen=100_000))
     last_bpm: float = 0.0
@@ -118,6 +119,7 @@ class Engine:
         self.link = link  # Ableton Link: publishes the tracker's beat, or gives the session's
         self.state.link_follow = link is not None and link.follow
         self._seen_resets = 0
+        self._seen_songs = 0
         self.sinks = list(sinks or [])
         self.audio_sinks = list(audio_sinks or [])
         self.stats = EngineStats()
@@ -311,3 +313,8 @@ class Engine:
             self._seen_resets = self.state.resets  # a reset or a new seed: start a new dance
             self.runtime.reset(seed=self.state.seed)
             self.stats.resets += 1
+        if self.state.songs != self._seen_songs:
+            self._seen_songs = self.state.songs  # a new song: the recogniser listens afresh
+            if self.recogniser is not None:
+                self.recogniser.new_song()
+                self.stats.songs += 1

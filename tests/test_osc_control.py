@@ -41,7 +41,7 @@ def send_in_batches(listener: ControlListener, datagrams: list[bytes], batch: in
 def wrong_type_tag_messages() -> list[bytes]:
     """For every control address, argument lists whose type tags it must refuse."""
     addresses = {"/choreo/style": "s", "/choreo/style/rumba": "n", "/choreo/style/weights": "nnnn",
-                 "/choreo/energy": "n", "/choreo/hold": "b", "/choreo/seed": "i", "/choreo/reset": "r"}
+                 "/choreo/energy": "n", "/choreo/hold": "b", "/choreo/seed": "i", "/choreo/reset": "r", "/choreo/song": "r"}
     samples = {"i": 1, "f": 0.5, "s": "tango"}
     messages = []
     for address, accepted in addresses.items():
@@ -98,7 +98,7 @@ def test_fuzz_random_bytes_and_wrong_type_tags_apply_nothing() -> None:
 def test_random_payloads_after_real_addresses_never_yield_out_of_range_commands() -> None:
     rng = np.random.default_rng(12)
     addresses = [b"/choreo/energy", b"/choreo/style", b"/choreo/style/tango", b"/choreo/style/weights",
-                 b"/choreo/hold", b"/choreo/seed", b"/choreo/reset"]
+                 b"/choreo/hold", b"/choreo/seed", b"/choreo/reset", b"/choreo/song"]
     datagrams = []
     for address, tags in itertools.product(addresses, ["f", "i", "ffff", "s", "T", "d"]):
         for _ in range(6):
@@ -107,7 +107,8 @@ def test_random_payloads_after_real_addresses_never_yield_out_of_range_commands(
     with ControlListener(port=0) as listener:
         commands = send_in_batches(listener, datagrams)
         assert listener.stats.datagrams == len(datagrams)
-        judged = listener.stats.accepted + listener.stats.malformed + listener.stats.unknown + listener.stats.invalid
+        stats = listener.stats
+        judged = stats.accepted + stats.released + stats.malformed + stats.unknown + stats.invalid
         assert judged == len(datagrams)
     for command in commands:  # whatever got through is within the documented ranges
         if command.kind == "energy":
@@ -121,7 +122,7 @@ def test_random_payloads_after_real_addresses_never_yield_out_of_range_commands(
         elif command.kind == "hold":
             assert isinstance(command.value, bool)
         else:
-            assert command.kind in ("reset", "style") and (command.kind != "style" or command.value in STYLES)
+            assert command.kind in ("reset", "song", "style") and (command.kind != "style" or command.value in STYLES)
 
 
 def test_flood_is_bounded_per_poll_and_every_datagram_accounted_for() -> None:
@@ -166,6 +167,8 @@ def test_python_osc_client_and_merged_state() -> None:
         client.send_message("/show/dancer/hold", 1)
         client.send_message("/show/dancer/reset", [])
         client.send_message("/show/dancer/reset", 0)  # a button's release: no second reset
+        client.send_message("/show/dancer/song", True)
+        client.send_message("/show/dancer/song", 0.0)  # released: no second cue
         client.send_message("/show/dancer/seed", 77)
         client.send_message("/choreo/energy", 2.0)  # another prefix: unknown here
         time.sleep(0.05)
@@ -173,8 +176,8 @@ def test_python_osc_client_and_merged_state() -> None:
         state.update(listener.poll())
         assert state.weights == {"cha-cha": 0.0, "rumba": 0.0, "tango": 0.5, "waltz": 0.0}
         assert state.blend["tango"] == 1.0 and state.style == "tango" and state.rejected == 1
-        assert (state.energy, state.hold, state.resets, state.seed) == (0.25, True, 1, 77)
-        assert listener.stats.unknown == 1
+        assert (state.energy, state.hold, state.resets, state.songs, state.seed) == (0.25, True, 1, 1, 77)
+        assert listener.stats.unknown == 1 and listener.stats.released == 2
         state.update([ControlCommand("style_weights", (0.0, 1.0, 1.0, 2.0))])
         assert state.blend == {"cha-cha": 0.0, "rumba": 0.25, "tango": 0.25, "waltz": 0.5}
         assert state.style == "waltz"

@@ -255,8 +255,8 @@ def test_given_style_overrides_and_none_means_auto(groove_file: Path) -> None:
 
 def test_valid_songs_decided_within_10_s() -> None:
     """The held-out valid songs, streamed as live: each decided (a style, not the blend) within
-    10 s of music. Right 15 s in: 3 of the 5, T_2, W_10 and W_24 (the goal is 5; docs/style.md: C_6
-    is heard as a tango until 15.6 s, R_9 as a waltz until 66 s); 30 s in: 4 of the 5."""
+    10 s of music. Right 15 s in: 4 of the 5 (the goal is 5; docs/style.md: R_9 is heard as a
+    waltz until 66 s); 30 s in: 4 of the 5."""
     root = shared_path("data", "tang2018")
     with open(root / "manifest.csv", newline="") as handle:
         rows = [row for row in csv.DictReader(handle) if row["split"] == "valid"]
@@ -271,4 +271,36 @@ def test_valid_songs_decided_within_10_s() -> None:
                 if k == 15 * FPS:
                     at_15.append(recogniser.style == row["style"])
         at_30.append(recogniser.style == row["style"])
-    assert len(rows) == 5 and sum(at_15) >= 3 and sum(at_30) >= 4, (at_15, at_30)
+    assert len(rows) == 5 and sum(at_15) >= 4 and sum(at_30) >= 4, (at_15, at_30)
+
+
+def test_new_song_cue_follows_a_dj_change_sooner(tmp_path: Path) -> None:
+    """Two valid songs back to back with a 1 s crossfade and no pause (a DJ set): the running
+    summary still holds the first song for a while, so the second's style wins only ~20 s in;
+    with `new_song()` at the change (OSC `/choreo/song`) it is right within 15 s, over 5 s sooner."""
+    import soundfile as sf
+
+    root = shared_path("data", "tang2018")
+    with open(root / "manifest.csv", newline="") as handle:
+        style_of = {row["id"]: row["style"] for row in csv.DictReader(handle)}
+    for first, second in (("C_6", "W_24"), ("T_2", "C_6")):
+        a, rate = sf.read(str(root / "audio" / f"{first}.ogg"), dtype="float32", always_2d=True)
+        b, _ = sf.read(str(root / "audio" / f"{second}.ogg"), dtype="float32", always_2d=True)
+        a, b = a.mean(1)[:45 * rate], b.mean(1)
+        fade = np.linspace(0.0, 1.0, rate, dtype=np.float32)
+        path = tmp_path / f"{first}+{second}.wav"
+        sf.write(str(path), np.concatenate([a[:-rate], a[-rate:] * (1 - fade) + b[:rate] * fade, b[rate:]]), rate)
+        change = round(44.5 * FPS)
+        right_from = {}
+        for cue in (False, True):
+            with FileSource(path, block_size=FileSource.FAST_BLOCK) as source:
+                recogniser = StyleRecogniser(MelConfig(source.sample_rate, FPS), STYLES)
+                wrong = []
+                for k, (mel, state) in enumerate(analysed_frames(source, FPS, 44.5 + 30.0)):
+                    if cue and k == change:
+                        recogniser.new_song()
+                    weights = recogniser.process(mel, state)
+                    if k >= change and (weights.max() < 0.5 or recogniser.style != style_of[second]):
+                        wrong.append(k)
+            right_from[cue] = ((wrong[-1] + 1) if wrong else change) / FPS - 44.5
+        assert right_from[True] <= 15.0 and right_from[True] < right_from[False] - 5.0, (first, second, right_from)

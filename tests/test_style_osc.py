@@ -87,3 +87,23 @@ def test_style_commands_override_and_auto_hands_back(show) -> None:
     assert engine.state.auto  # in order: the last command wins
     sources = [entry["source"] for entry in engine.stats.style_timeline]
     assert sources[0] == "auto" and "given" in sources and sources[-1] == "auto"
+
+
+def test_new_song_cue_restarts_listening_without_a_jump(show) -> None:
+    """`/choreo/song` (oscsend, no argument): the recogniser forgets what it heard and starts a new
+    summary, while the dancer keeps the style it had until the new song decides it."""
+    engine, source, port, last = show
+    advance(engine, source, 8.0)
+    heard = engine.recogniser.features.frames
+    before = np.asarray(last.frame.style_weights).copy()
+    assert heard > 7 * engine.fps and before.max() > 0.5
+    subprocess.run([OSCSEND, "127.0.0.1", str(port), "/choreo/song"], check=True)
+    time.sleep(0.05)
+    advance(engine, source, 0.2)
+    assert engine.stats.songs == 1 and engine.control.stats.invalid == 0
+    assert engine.recogniser.features.frames <= round(0.2 * engine.fps)  # listening afresh
+    np.testing.assert_array_equal(last.frame.style_weights, before)  # no jump to the blend
+    subprocess.run([OSCSEND, "127.0.0.1", str(port), "/choreo/song", "i", "0"], check=True)  # release
+    time.sleep(0.05)
+    advance(engine, source, 0.2)
+    assert engine.stats.songs == 1 and engine.control.stats.released == 1

@@ -27,15 +27,15 @@ _MAX_DATAGRAM = 4096
 _NUMERIC_TAGS = "ifdh"
 _SEED_MAX = 2**31 - 1
 
-CommandKind = Literal["style", "style_weight", "style_weights", "style_auto", "energy", "hold", "reset", "seed",
-                      "link_follow"]
+CommandKind = Literal["style", "style_weight", "style_weights", "style_auto", "energy", "hold", "reset", "song",
+                      "seed", "link_follow"]
 
 
 @dataclass(frozen=True)
 class ControlCommand:
     """One validated command. `value` by kind: style → name; style_weight → (name, weight);
     style_weights → 4 floats; style_auto → None; energy → float; hold → bool; reset → None;
-    seed → int; link_follow → bool."""
+    song → None; seed → int; link_follow → bool."""
 
     kind: CommandKind
     value: object = None
@@ -45,6 +45,7 @@ class ControlCommand:
 class ControlStats:
     datagrams: int = 0        # datagrams read from the socket
     accepted: int = 0         # commands handed to the engine
+    released: int = 0         # a button's release (0 / F to reset or song): valid, nothing to do
     malformed: int = 0        # not OSC (bad bytes, truncated, oversized)
     unknown: int = 0          # valid OSC, address not in the control table
     invalid: int = 0          # known address, wrong type tags or out of range
@@ -175,11 +176,12 @@ class ControlListener:
         if path == "hold":
             hold = _switch(message)
             return self._valid(hold is not None, "hold", hold)
-        if path == "reset":
+        if path in ("reset", "song"):  # buttons
             press = True if not message.type_tags else _switch(message)
             if press is False:  # a button's release (0 / F): valid, nothing to do
+                self.stats.released += 1
                 return None
-            return self._valid(press is not None, "reset", None)
+            return self._valid(press is not None, path, None)
         if path == "seed":
             seed = _number(message, 0, _SEED_MAX)
             ok = seed is not None and seed == int(seed)
@@ -231,6 +233,7 @@ class ControlState:
     hold: bool = False
     seed: int = 0
     resets: int = 0           # number of reset commands seen; the engine resets when it changes
+    songs: int = 0            # number of new-song cues seen; the style recogniser listens afresh when it changes
     link_follow: bool = False  # dance to the Ableton Link session's beat (when Link is on)
     auto: bool = False         # the music picks the style (the engine's recogniser)
     rejected: int = 0         # style changes refused: all weights 0, or auto with no style model
@@ -266,6 +269,8 @@ class ControlState:
                 self.seed = int(command.value)
             elif command.kind == "reset":
                 self.resets += 1
+            elif command.kind == "song":
+                self.songs += 1
             elif command.kind == "link_follow":
                 self.link_follow = bool(command.value)
 

@@ -180,6 +180,11 @@ class StyleRecogniser:
         self._seen: np.ndarray | None = None
         self._weights = np.full(len(self.styles), 1.0 / len(self.styles), np.float32)
 
+    def new_song(self) -> None:
+        """A new song starts with no pause (what 3 s of silence tells it otherwise): forget the
+        music heard, keep the style chosen until the new song's evidence takes over (no jump)."""
+        self.features.reset()
+
     def process(self, mel_frame: np.ndarray, beat_state: BeatState | None) -> np.ndarray:
         """One video frame. `beat_state`: the tracker's newest state (bpm, confidence) or None.
         The same read-only array comes back until the weights move."""
