@@ -377,7 +377,8 @@ Div = mean pairwise
 distance in the same units. BAS = Bailando's variant (sigmas 5 and 3 frames at 60 fps scaled to 2.08
 and 1.25 frames), music beats from the dataset / the folder's .beats; "BAS ½-beat" = the same motion
 scored against beats moved by half a beat (the control: a dance that follows the beat loses score
-there). PFC = EDGE's foot-contact score (m/frame). skate = fraction of floor-contact frames (foot
+there); on a folder of other music the row "fed another song" pools the same dances against
+the same train reference, so only its BAS is a control and its FID and Div are blank. PFC = EDGE's foot-contact score (m/frame). skate = fraction of floor-contact frames (foot
 < 10 cm) whose foot slides > 0.3 m/s. bone err = mean relative link-length deviation from the fixed
 skeleton. freeze = fraction of 2 s windows with mean joint speed < 1 cm/s. limb speed = mean speed
 of the joints relative to the pelvis (the body's own motion, without travel). "Motions back < 60 s"
@@ -539,6 +540,10 @@ def main(argv=None) -> int:
         for candidate in candidates:
             folder_rows.update(styled_rows(candidate, items, seeds, style_choices))
         folder_table = {n: summarise(d, tr_k, tr_g, skeleton, tr_styles) for n, d in folder_rows.items()}
+        for name, row in folder_table.items():  # the same dances against the same train reference:
+            if "fed another song" in name:      # only the BAS columns are a control here
+                row.update(dict.fromkeys(("FID_k", "FID_g", "FID_k_style_matched", "FID_g_style_matched",
+                                          "Div_k", "Div_g"), float("nan")))
         results["sets"][str(folder)] = {"reference": "train ground-truth clips",
                                         "styles": "cycled over files", "rows": folder_table}
         markdown.append(markdown_table(folder_table, f"{folder.name} ({len(items)} songs the model "
