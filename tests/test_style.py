@@ -277,30 +277,11 @@ def test_valid_songs_decided_within_10_s() -> None:
 def test_new_song_cue_follows_a_dj_change_sooner(tmp_path: Path) -> None:
     """Two valid songs back to back with a 1 s crossfade and no pause (a DJ set): the running
     summary still holds the first song for a while, so the second's style wins only ~20 s in;
-    with `new_song()` at the change (OSC `/choreo/song`) it is right within 15 s, over 5 s sooner."""
-    import soundfile as sf
+    with `new_song()` at the change (OSC `/choreo/song`) it is right within 15 s, over 5 s sooner
+    (`python -m models.style_mixes` measures every pair)."""
+    from models.style_mixes import pair
 
     root = shared_path("data", "tang2018")
-    with open(root / "manifest.csv", newline="") as handle:
-        style_of = {row["id"]: row["style"] for row in csv.DictReader(handle)}
-    for first, second in (("C_6", "W_24"), ("T_2", "C_6")):
-        a, rate = sf.read(str(root / "audio" / f"{first}.ogg"), dtype="float32", always_2d=True)
-        b, _ = sf.read(str(root / "audio" / f"{second}.ogg"), dtype="float32", always_2d=True)
-        a, b = a.mean(1)[:45 * rate], b.mean(1)
-        fade = np.linspace(0.0, 1.0, rate, dtype=np.float32)
-        path = tmp_path / f"{first}+{second}.wav"
-        sf.write(str(path), np.concatenate([a[:-rate], a[-rate:] * (1 - fade) + b[:rate] * fade, b[rate:]]), rate)
-        change = round(44.5 * FPS)
-        right_from = {}
-        for cue in (False, True):
-            with FileSource(path, block_size=FileSource.FAST_BLOCK) as source:
-                recogniser = StyleRecogniser(MelConfig(source.sample_rate, FPS), STYLES)
-                wrong = []
-                for k, (mel, state) in enumerate(analysed_frames(source, FPS, 44.5 + 30.0)):
-                    if cue and k == change:
-                        recogniser.new_song()
-                    weights = recogniser.process(mel, state)
-                    if k >= change and (weights.max() < 0.5 or recogniser.style != style_of[second]):
-                        wrong.append(k)
-            right_from[cue] = ((wrong[-1] + 1) if wrong else change) / FPS - 44.5
-        assert right_from[True] <= 15.0 and right_from[True] < right_from[False] - 5.0, (first, second, right_from)
+    for first, second, style in (("C_6", "W_24", "waltz"), ("T_2", "C_6", "cha-cha")):
+        result = pair(root, first, second, style, tmp_path)
+        assert result["with_cue_s"] <= 15.0 and result["with_cue_s"] < result["without_cue_s"] - 5.0, result
