@@ -372,6 +372,7 @@ def report(show: Show, args: argparse.Namespace, wall_s: float) -> dict:
         "danced_seconds": round(seconds, 2), "beats": stats.beats,
         "tempo_bpm": round(stats.last_bpm, 1), "idle_frames": stats.idle_frames,
         "pace": "real time" if paced else "as fast as it goes", "resets": stats.resets, "songs": stats.songs,
+        "tempo_levels": stats.tempo_levels, "tempo_level": "by hand" if show.engine.tracker.tempo.preferred else "auto",
         "sink_errors": stats.sink_errors, "wall_seconds": round(wall_s, 2),
         "realtime_factor": round(seconds / wall_s, 1) if wall_s > 0 else None,
         "input_health": health, "model_recoveries": show.engine.runtime.recoveries,
@@ -390,7 +391,7 @@ def report(show: Show, args: argparse.Namespace, wall_s: float) -> dict:
                       for s in show.feed.stats]
     out["beat_clock"] = show.engine.link.report() if show.engine.link is not None else {"drove": "tracker"}
     if show.control is not None:
-        out["control"] = vars(show.control.stats)
+        out["control"] = {**vars(show.control.stats), "refused": show.engine.state.rejected}
     return json.loads(json.dumps(out, default=str))
 
 

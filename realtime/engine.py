@@ -68,6 +68,7 @@ class EngineStats:
     deadline_misses: int = 0
     resets: int = 0
     songs: int = 0  # new-song cues (OSC) the style recogniser took
+    tempo_levels: int = 0  # tempo levels set or handed back by hand (OSC x2 / half / auto, a new song)
     # The latest 100k frame costs (over an hour at 25 fps): bounded, so a long show stays flat.
     frame_costs_us: deque[float] = field(default_factory=lambda: deque(maxlen=100_000))
     last_bpm: float = 0.0
@@ -318,3 +319,9 @@ class Engine:
             if self.recogniser is not None:
                 self.recogniser.new_song()
                 self.stats.songs += 1
+        for factor in self.state.tempo_requests:  # x2 / half of the tempo heard now, or auto
+            if self.tracker.set_level(factor):
+                self.stats.tempo_levels += 1
+            else:  # no tempo yet, or out of range
+                self.state.rejected += 1
+        self.state.tempo_requests.clear()

@@ -64,6 +64,39 @@ def test_click_tempo_and_beats(bpm: float, sample_rate: int) -> None:
     assert min(s.confidence for s in late) > 0.3
 
 
+@pytest.mark.parametrize("factor", [0.5, 2.0])
+def test_a_level_set_by_hand_holds_half_or_twice_the_tempo(factor: float) -> None:
+    """The operator's x2 / half button: from the tempo heard (120 BPM clicks) to 60 or 240 BPM within a
+    few beats, held there (the comb alone would keep 120), on the clicks (at 240 every other beat falls
+    midway between two); None hands the level back. Refused before a lock and out of range."""
+    rate = 44100
+    signal, clicks = click_track(120.0, 20.0, rate)
+    tracker = BeatTracker(rate)
+    assert not tracker.set_level(factor)  # nothing heard yet
+    split = 6 * rate
+    states = run(tracker, signal[:split])
+    assert abs(states[-1].bpm - 120.0) < 1.2
+    assert tracker.set_level(factor)
+    states = run(tracker, signal[split:], start=split)
+    late = [s for s in states if s.sample > 9 * rate]
+    assert all(abs(s.bpm / (120.0 * factor) - 1.0) < 0.01 for s in late)
+    beats = fired(late, rate)
+    beats = beats[beats < 19.9]
+    grid = clicks if factor < 1 else np.sort(np.concatenate([clicks, clicks + 0.25]))
+    assert np.all(nearest_error(beats, grid) < 0.05)
+    assert np.allclose(np.diff(beats), 60.0 / (120.0 * factor), atol=0.02)
+    assert tracker.set_level(None) and tracker.tempo.preferred is None
+
+
+def test_a_level_out_of_range_is_refused() -> None:
+    rate = 44100
+    signal, _ = click_track(180.0, 8.0, rate)
+    tracker = BeatTracker(rate)
+    run(tracker, signal)
+    assert not tracker.set_level(2.0)  # 360 BPM: beyond MAX_BPM
+    assert tracker.tempo.preferred is None and tracker.set_level(0.5)
+
+
 def test_beats_are_causal_and_the_prediction_holds() -> None:
     sample_rate = 44100
     tracker = BeatTracker(sample_rate)

@@ -41,7 +41,8 @@ def send_in_batches(listener: ControlListener, datagrams: list[bytes], batch: in
 def wrong_type_tag_messages() -> list[bytes]:
     """For every control address, argument lists whose type tags it must refuse."""
     addresses = {"/choreo/style": "s", "/choreo/style/rumba": "n", "/choreo/style/weights": "nnnn",
-                 "/choreo/energy": "n", "/choreo/hold": "b", "/choreo/seed": "i", "/choreo/reset": "r", "/choreo/song": "r"}
+                 "/choreo/energy": "n", "/choreo/hold": "b", "/choreo/seed": "i", "/choreo/reset": "r", "/choreo/song": "r",
+                 "/choreo/tempo/double": "r", "/choreo/tempo/half": "r"}
     samples = {"i": 1, "f": 0.5, "s": "tango"}
     messages = []
     for address, accepted in addresses.items():
@@ -98,7 +99,8 @@ def test_fuzz_random_bytes_and_wrong_type_tags_apply_nothing() -> None:
 def test_random_payloads_after_real_addresses_never_yield_out_of_range_commands() -> None:
     rng = np.random.default_rng(12)
     addresses = [b"/choreo/energy", b"/choreo/style", b"/choreo/style/tango", b"/choreo/style/weights",
-                 b"/choreo/hold", b"/choreo/seed", b"/choreo/reset", b"/choreo/song"]
+                 b"/choreo/hold", b"/choreo/seed", b"/choreo/reset", b"/choreo/song",
+                 b"/choreo/tempo/half"]
     datagrams = []
     for address, tags in itertools.product(addresses, ["f", "i", "ffff", "s", "T", "d"]):
         for _ in range(6):
@@ -121,6 +123,8 @@ def test_random_payloads_after_real_addresses_never_yield_out_of_range_commands(
             assert isinstance(command.value, int) and 0 <= command.value < 2**31
         elif command.kind == "hold":
             assert isinstance(command.value, bool)
+        elif command.kind == "tempo_level":
+            assert command.value == 0.5
         else:
             assert command.kind in ("reset", "song", "style") and (command.kind != "style" or command.value in STYLES)
 
@@ -169,6 +173,10 @@ def test_python_osc_client_and_merged_state() -> None:
         client.send_message("/show/dancer/reset", 0)  # a button's release: no second reset
         client.send_message("/show/dancer/song", True)
         client.send_message("/show/dancer/song", 0.0)  # released: no second cue
+        client.send_message("/show/dancer/tempo/double", [])
+        client.send_message("/show/dancer/tempo/half", False)  # released
+        client.send_message("/show/dancer/tempo/half", 1)
+        client.send_message("/show/dancer/tempo/auto", "any")
         client.send_message("/show/dancer/seed", 77)
         client.send_message("/choreo/energy", 2.0)  # another prefix: unknown here
         time.sleep(0.05)
@@ -177,7 +185,8 @@ def test_python_osc_client_and_merged_state() -> None:
         assert state.weights == {"cha-cha": 0.0, "rumba": 0.0, "tango": 0.5, "waltz": 0.0}
         assert state.blend["tango"] == 1.0 and state.style == "tango" and state.rejected == 1
         assert (state.energy, state.hold, state.resets, state.songs, state.seed) == (0.25, True, 1, 1, 77)
-        assert listener.stats.unknown == 1 and listener.stats.released == 2
+        assert listener.stats.unknown == 1 and listener.stats.released == 3
+        assert state.tempo_requests == [None, 2.0, 0.5, None]  # (the song cue hands the level back)
         state.update([ControlCommand("style_weights", (0.0, 1.0, 1.0, 2.0))])
         assert state.blend == {"cha-cha": 0.0, "rumba": 0.25, "tango": 0.25, "waltz": 0.5}
         assert state.style == "waltz"

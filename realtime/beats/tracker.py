@@ -58,7 +58,10 @@ TOOTH_WEIGHTS = _TOOTH_SHARE / _TOOTH_SHARE.sum()
 # the onset envelope, of tempo and phase alike: the flux per band group weighed so, the kick's (< 130 Hz)
 # four times; it marks the beat rather than the off-beat (before issue 16: everything below 300 Hz twice)
 BEAT_BANDS = (4.0, 1.0, 1.0, 1.0)
-COMB_FLOOR = 1e-3  # added to the comb (a correlation) before its log: no candidate scores -inf
+COMB_FLOOR = 1e-3
+# a level set by hand (``TempoEstimator.prefer``): a log-Gaussian this wide (octaves) around the tempo
+# asked for, which then follows the tempo found (drift), so the comb picks the exact tempo near it
+PREFER_SIGMA_OCTAVES = 0.1  # added to the comb (a correlation) before its log: no candidate scores -inf
 
 
 @dataclass(frozen=True)
@@ -408,6 +411,8 @@ class TempoEstimator:
         # depend on the loudness
         self.log_comb = np.log(comb / zero_lag + COMB_FLOOR) if zero_lag > 0.0 else np.zeros(comb.size)
         score = self.log_comb + self._prior()
+        if self.preferred is not None:
+            score = score - 0.5 * (np.log2(self.bpms / self.preferred) / PREFER_SIGMA_OCTAVES) ** 2
         best = int(score.argmax())
         if self._state is not None:
             lo = max(self._state - self._hold, 0)
@@ -425,12 +430,22 @@ class TempoEstimator:
                 offset = 0.5 * (left - right) / curvature
         bpm = self.bpms[best].item() * math.exp(offset * self._log_step)
         self.period = 60.0 * self.frame_rate / bpm
+        if self.preferred is not None:
+            self.preferred = bpm
         # strength: how periodic the envelope is at the chosen beat, mean correlation at 1..4 periods
         periodicity = float(acf[self._tooth_lags[best]] @ self._beat_weights[best])
         self.strength = min(max(periodicity / zero_lag, 0.0), 1.0) if zero_lag > 0.0 else 0.0
         return self.period
 
+    def prefer(self, bpm: float | None) -> None:
+        """Hold the metrical level near `bpm` (a level set by hand: twice or half the tempo heard),
+        following the music's drift from there; None hands the level back to the comb and prior."""
+        self.preferred = None if bpm is None else float(bpm)
+        if bpm is not None:
+            self._state = int(np.abs(np.log(self.bpms / bpm)).argmin())  # (no hysteresis back to the old level)
+
     def reset(self) -> None:
+        self.preferred: float | None = None  # the level set by hand (BPM), or None
         self._values[:] = 0.0
         self._end = self._values.size - self.PENDING
         self._acf[:] = 0.0
@@ -692,6 +707,21 @@ class BeatTracker:
         self._filled = rest.size
         return states
 
+    def set_level(self, factor: float | None) -> bool:
+        """Dance at `factor` (2 or 0.5: the operator's x2 / half button) times the tempo heard now,
+        held there as the music drifts, until None hands the level back. False (nothing changes)
+        while no tempo is locked or when the new tempo lies outside MIN_BPM..MAX_BPM."""
+        if factor is None:
+            self.tempo.prefer(None)
+            return True
+        target = 60.0 * self.frame_rate / self.tempo.period * factor
+        if not self._locked or not MIN_BPM <= target <= MAX_BPM:
+            return False
+        self.tempo.prefer(target)
+        self.tempo.period = 60.0 * self.frame_rate / target  # the grid moves to it at the next beat
+        self.bars.reset()  # the bar counts afresh at the new level
+        return True
+
     def _step(self, power: float, value: float, beat: float) -> BeatState:
         """One hop of the beat grid from its mean power, onset envelope value (the tempo's) and that
         value weighed by the beat activation (the phase's) (Python scalars: numpy's per-call cost on
@@ -740,6 +770,7 @@ class BeatTracker:
             if activity == 0.0 and self._silent_hops > 4 * self._silence_hold:
                 self._locked = False  # a long silence: lock on afresh when sound returns
                 self._active_hops = 0
+                self.tempo.prefer(None)  # (and a level set by hand was for the music before it)
             confidence = activity * self.tempo.strength
             span = max(self._next_beat - self._last_beat, 1.0)
             phase = min(max((now - self._last_beat) / span, 0.0), 1.0)

@@ -28,14 +28,14 @@ _NUMERIC_TAGS = "ifdh"
 _SEED_MAX = 2**31 - 1
 
 CommandKind = Literal["style", "style_weight", "style_weights", "style_auto", "energy", "hold", "reset", "song",
-                      "seed", "link_follow"]
+                      "tempo_level", "seed", "link_follow"]
 
 
 @dataclass(frozen=True)
 class ControlCommand:
     """One validated command. `value` by kind: style → name; style_weight → (name, weight);
     style_weights → 4 floats; style_auto → None; energy → float; hold → bool; reset → None;
-    song → None; seed → int; link_follow → bool."""
+    song → None; tempo_level → 2.0, 0.5 or None (auto); seed → int; link_follow → bool."""
 
     kind: CommandKind
     value: object = None
@@ -45,7 +45,7 @@ class ControlCommand:
 class ControlStats:
     datagrams: int = 0        # datagrams read from the socket
     accepted: int = 0         # commands handed to the engine
-    released: int = 0         # a button's release (0 / F to reset or song): valid, nothing to do
+    released: int = 0         # a button's release (0 / F to a button address): valid, nothing to do
     malformed: int = 0        # not OSC (bad bytes, truncated, oversized)
     unknown: int = 0          # valid OSC, address not in the control table
     invalid: int = 0          # known address, wrong type tags or out of range
@@ -176,11 +176,15 @@ class ControlListener:
         if path == "hold":
             hold = _switch(message)
             return self._valid(hold is not None, "hold", hold)
-        if path in ("reset", "song"):  # buttons
+        if path == "tempo/auto":  # any argument, as style/auto
+            return ControlCommand("tempo_level", None)
+        if path in ("reset", "song", "tempo/double", "tempo/half"):  # buttons
             press = True if not message.type_tags else _switch(message)
             if press is False:  # a button's release (0 / F): valid, nothing to do
                 self.stats.released += 1
                 return None
+            if path.startswith("tempo/"):
+                return self._valid(press is not None, "tempo_level", 2.0 if path == "tempo/double" else 0.5)
             return self._valid(press is not None, path, None)
         if path == "seed":
             seed = _number(message, 0, _SEED_MAX)
@@ -234,9 +238,11 @@ class ControlState:
     seed: int = 0
     resets: int = 0           # number of reset commands seen; the engine resets when it changes
     songs: int = 0            # number of new-song cues seen; the style recogniser listens afresh when it changes
+    # tempo levels asked for, in order (2.0, 0.5 or None = the tracker's own): the engine takes them
+    tempo_requests: list[float | None] = field(default_factory=list)
     link_follow: bool = False  # dance to the Ableton Link session's beat (when Link is on)
     auto: bool = False         # the music picks the style (the engine's recogniser)
-    rejected: int = 0         # style changes refused: all weights 0, or auto with no style model
+    rejected: int = 0         # refused: style weights all 0, auto with no style model, a tempo level out of range or before a lock
 
     @property
     def blend(self) -> dict[str, float]:
@@ -269,8 +275,11 @@ class ControlState:
                 self.seed = int(command.value)
             elif command.kind == "reset":
                 self.resets += 1
-            elif command.kind == "song":
+            elif command.kind == "song":  # (and a tempo level set by hand was for the song before)
                 self.songs += 1
+                self.tempo_requests.append(None)
+            elif command.kind == "tempo_level":
+                self.tempo_requests.append(command.value)
             elif command.kind == "link_follow":
                 self.link_follow = bool(command.value)
 

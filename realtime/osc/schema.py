@@ -67,7 +67,10 @@ CONTROL_ADDRESSES: tuple[tuple[str, str, str, str], ...] = (
     ("P/energy", "i or f", "0..2 (1 = as trained)", "movement amplitude / liveliness"),
     ("P/hold", "i, f, T or F", "0..1 (≥ 0.5 = on) or T/F", "1 freezes the pose (the feed keeps sending), 0 releases"),
     ("P/reset", "none, T, i or f", "no argument, T, or ≥ 0.5 (0/F = button release, ignored)", "restart the dancer from its rest state"),
-    ("P/song", "none, T, i or f", "no argument, T, or ≥ 0.5 (0/F = button release, ignored)", "a new song starts (a DJ's track change with no pause): the style recogniser listens afresh, as after 3 s of silence, and keeps dancing its style until the new song decides it (docs/style.md)"),
+    ("P/tempo/double", "none, T, i or f", "no argument, T, or ≥ 0.5 (0/F = button release, ignored)", "dance at twice the tempo heard (the tracker holds that level as the music drifts); refused above 270 BPM"),
+    ("P/tempo/half", "none, T, i or f", "no argument, T, or ≥ 0.5 (0/F = button release, ignored)", "dance at half the tempo heard, held the same way; refused below 50 BPM"),
+    ("P/tempo/auto", "any (or none)", "any argument", "hand the metrical level back to the tracker (so do P/song and a long silence)"),
+    ("P/song", "none, T, i or f", "no argument, T, or ≥ 0.5 (0/F = button release, ignored)", "a new song starts (a DJ's track change with no pause): the style recogniser listens afresh, as after 3 s of silence, and keeps dancing its style until the new song decides it (docs/style.md); a tempo level set by hand is handed back"),
     ("P/seed", "i (or integral f)", "0..2147483647", "reseed the dance sampler"),
     ("P/link/follow", "i, f, T or F", "0..1 (≥ 0.5 = on) or T/F", "with `--link`/`--link-follow`: 1 dances to the Ableton Link session's beat, 0 to the tracker's (docs/stage-sync.md)"),
 )

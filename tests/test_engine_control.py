@@ -1,5 +1,6 @@
-"""`--style` and the OSC style commands take the style from the recogniser, `/choreo/style/auto`
-gives it back: through liblo's oscsend and python-osc, into a running engine."""
+"""OSC control into a running engine, through liblo's oscsend and python-osc: the style commands take
+the style from the recogniser and `/choreo/style/auto` gives it back; `/choreo/song` restarts its
+listening; `/choreo/tempo/half|double|auto` set the metrical level by hand and hand it back."""
 from __future__ import annotations
 
 import subprocess
@@ -107,3 +108,30 @@ def test_new_song_cue_restarts_listening_without_a_jump(show) -> None:
     time.sleep(0.05)
     advance(engine, source, 0.2)
     assert engine.stats.songs == 1 and engine.control.stats.released == 1
+
+
+def test_tempo_half_and_double_by_hand_then_auto(show) -> None:
+    """x2 / half from a lighting desk's buttons: the tracker (and the beats on the feed) go to that
+    level of the tempo heard and stay; `/choreo/tempo/auto` and `/choreo/song` hand it back."""
+    engine, source, port, last = show
+    advance(engine, source, 6.0)
+    heard = last.frame.bpm
+    assert heard > 60.0
+    subprocess.run([OSCSEND, "127.0.0.1", str(port), "/choreo/tempo/half"], check=True)
+    time.sleep(0.05)
+    advance(engine, source, 4.0)
+    assert abs(last.frame.bpm / (heard / 2) - 1.0) < 0.03 and engine.stats.tempo_levels == 1
+    SimpleUDPClient("127.0.0.1", port).send_message("/choreo/tempo/double", True)
+    time.sleep(0.05)
+    advance(engine, source, 4.0)
+    assert abs(last.frame.bpm / heard - 1.0) < 0.03 and engine.stats.tempo_levels == 2
+    subprocess.run([OSCSEND, "127.0.0.1", str(port), "/choreo/tempo/auto"], check=True)
+    time.sleep(0.05)
+    advance(engine, source, 0.2)
+    assert engine.tracker.tempo.preferred is None and engine.stats.tempo_levels == 3
+    subprocess.run([OSCSEND, "127.0.0.1", str(port), "/choreo/tempo/half", "T"], check=True)
+    subprocess.run([OSCSEND, "127.0.0.1", str(port), "/choreo/song"], check=True)
+    time.sleep(0.05)
+    advance(engine, source, 0.2)
+    assert engine.tracker.tempo.preferred is None  # a new song: the level is the tracker's again
+    assert engine.control.stats.invalid == 0 and engine.state.rejected == 0
