@@ -38,6 +38,10 @@ from pathlib import Path
 
 DEFAULT_OSC = "127.0.0.1:9000"
 DEMO_SECONDS = 40.0
+# the window's performer keys (realtime.render.window.SHOW_KEYS) as control commands (kind, value),
+# the same as OSC /choreo/song, /choreo/tempo/double, /choreo/tempo/half and /choreo/tempo/auto
+WINDOW_COMMANDS = {"n": ("song", None), "up": ("tempo_level", 2.0), "down": ("tempo_level", 0.5),
+                   "t": ("tempo_level", None)}
 
 
 class UsageError(ValueError):
@@ -88,7 +92,8 @@ def build_parser() -> argparse.ArgumentParser:
     view = p.add_mutually_exclusive_group()
     view.add_argument("--window", action="store_true", default=None, help="show the dancer in a window")
     view.add_argument("--headless", action="store_true", default=None, help="no window")
-    p.add_argument("--fullscreen", action="store_true", help="start the window fullscreen (F toggles)")
+    p.add_argument("--fullscreen", action="store_true",
+                   help="start the window fullscreen (F toggles; N new song, Up/Down tempo x2 / half, T tempo auto)")
     p.add_argument("--record", type=Path, default=None, metavar="FILE.mp4",
                    help="render the dance to a video, with the sound it danced to")
     p.add_argument("--bvh", type=Path, default=None, metavar="FILE.bvh",
@@ -450,8 +455,12 @@ def _flush_periodically(show: Show, args: argparse.Namespace, started: float) ->
 
 
 def _run_with_window(show: Show, window) -> None:
-    """Engine on its own thread; GL stays on the main thread, drawing at the display rate."""
+    """Engine on its own thread; GL stays on the main thread, drawing at the display rate. The
+    performer's keys are control commands (WINDOW_COMMANDS), as over OSC."""
+    from realtime.osc.control import ControlCommand
     from realtime.render import DanceScene, SkeletonRenderer
+
+    window.on_key = lambda name: show.engine.command(ControlCommand(*WINDOW_COMMANDS[name]))
 
     engine_thread = threading.Thread(target=show.engine.run, name="choreo-engine", daemon=True)
     engine_thread.start()

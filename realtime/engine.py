@@ -24,7 +24,7 @@ from realtime.beats.tracker import BeatTracker
 from realtime.dance import BeatClock, BeatPhase, DanceRuntime, parse_style
 from realtime.link import LinkBeat
 from realtime.mel import MelConfig, StreamingMel
-from realtime.osc.control import ControlListener, ControlState
+from realtime.osc.control import ControlCommand, ControlListener, ControlState
 from realtime.style import AUTO, StyleModelError, StyleRecogniser
 
 
@@ -121,6 +121,7 @@ class Engine:
         self.state.link_follow = link is not None and link.follow
         self._seen_resets = 0
         self._seen_songs = 0
+        self._commands: deque[ControlCommand] = deque()  # from this process (Engine.command), not yet applied
         self.sinks = list(sinks or [])
         self.audio_sinks = list(audio_sinks or [])
         self.stats = EngineStats()
@@ -303,10 +304,16 @@ class Engine:
         if cost > 1.0 / self.fps:
             self.stats.deadline_misses += 1
 
+    def command(self, command: ControlCommand) -> None:
+        """A control command from this process (the window's keys, on another thread), applied at
+        the next frame with those that came over OSC."""
+        self._commands.append(command)
+
     def _apply_control(self) -> None:
-        if self.control is None:
-            return
-        self.state.update(self.control.poll())
+        commands = self.control.poll() if self.control is not None else []
+        while self._commands:
+            commands.append(self._commands.popleft())
+        self.state.update(commands)
         if self.state.auto and self.recogniser is None:  # no style model for this frame rate
             self.state.auto = False
             self.state.rejected += 1

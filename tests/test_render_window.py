@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
+import time
 
 import pytest
 
@@ -102,3 +104,80 @@ def test_cli_window_without_a_display_is_one_error_line(tmp_path):
     assert result.returncode != 0
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and "cannot open a window" in lines[0], result.stderr
+
+
+XDOTOOL = shutil.which("xdotool")
+needs_keys = pytest.mark.skipif(not (os.environ.get("DISPLAY") and XDOTOOL),
+                                reason="needs an X display and xdotool (tools/install-system-deps.sh, "
+                                       "tools/with-services.sh) to press real keys")
+
+# Runs in the child: the window, real key presses through the X server (xdotool's XTEST, after
+# focusing the window), what arrives.
+KEYS_CHILD = r"""
+import json, subprocess, time
+import glfw
+from realtime.render.window import ShowWindow
+
+def pump(window, seconds=0.5):
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        glfw.poll_events(); time.sleep(0.01)
+
+names = []
+with ShowWindow((320, 240), title="choreo keys test", vsync=False, on_key=names.append) as window:
+    pump(window)
+    wid = subprocess.run(["xdotool", "search", "--name", "choreo keys test"], capture_output=True, text=True,
+                         check=True).stdout.split()[0]
+    subprocess.run(["xdotool", "windowfocus", "--sync", wid], check=True)
+    subprocess.run(["xdotool", "key", "n", "t", "Up", "Down", "x"], check=True)
+    pump(window)
+    report = {"names": list(names)}
+    subprocess.run(["xdotool", "key", "f"], check=True); pump(window)
+    report["fullscreen"] = window.is_fullscreen
+    subprocess.run(["xdotool", "key", "F11"], check=True); pump(window)
+    report["windowed"] = not window.is_fullscreen
+    subprocess.run(["xdotool", "key", "Escape"], check=True); pump(window)
+    report["closing"] = window.should_close
+print(json.dumps(report))
+"""
+
+
+@needs_keys
+def test_real_key_presses_reach_the_window():
+    """F and F11 toggle fullscreen, Esc closes, and the performer's keys (N, T, Up, Down) go by name to
+    the window's owner; any other key (X) nowhere."""
+    result = subprocess.run([sys.executable, "-c", KEYS_CHILD], cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert result.returncode == 0, result.stderr[-2000:]
+    report = json.loads(result.stdout.strip().splitlines()[-1])
+    assert report == {"names": ["n", "t", "up", "down"], "fullscreen": True, "windowed": True, "closing": True}
+
+
+@needs_keys
+def test_app_window_keys_cue_a_new_song_and_set_the_tempo_level(tmp_path):
+    """The show in a window: N (a new song) and Up (the tempo x2) pressed on the keyboard reach the
+    running engine as the OSC commands do (report.json counts them), with no control port open."""
+    out = tmp_path / "show"
+    app = subprocess.Popen([sys.executable, "app.py", "--input", "demo", "--window", "--duration", "8",
+                            "--osc", "none", "--control-port", "0", "--out", str(out)],
+                           cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        wid = None
+        for _ in range(100):  # the window opens once the models are loaded
+            found = subprocess.run([XDOTOOL, "search", "--name", "^Choreo$"], capture_output=True, text=True)
+            if found.stdout.split():
+                wid = found.stdout.split()[0]
+                break
+            time.sleep(0.1)
+        assert wid is not None, "no Choreo window appeared"
+        time.sleep(3.0)  # the tracker has locked on the groove by now
+        subprocess.run([XDOTOOL, "windowfocus", "--sync", wid], check=True)
+        subprocess.run([XDOTOOL, "key", "n"], check=True)
+        time.sleep(0.5)
+        subprocess.run([XDOTOOL, "key", "Up"], check=True)
+        _, stderr = app.communicate(timeout=60)
+    finally:
+        if app.poll() is None:
+            app.kill()
+    assert app.returncode == 0, stderr[-2000:]
+    report = json.loads((out / "report.json").read_text())
+    assert report["songs"] == 1 and report["tempo_levels"] == 2 and report["tempo_level"] == "by hand", report

@@ -3,7 +3,7 @@
 # As root it runs apt-get; otherwise it prints the exact command to run.
 set -euo pipefail
 packages=(libportaudio2 libsndfile1 libegl1 libegl-mesa0 libgl1 libgl1-mesa-dri
-          jackd2 xvfb xauth liblo-tools)
+          jackd2 xvfb xauth liblo-tools xdotool)  # (xdotool: the tests press real keys in the window)
 missing=()
 for p in "${packages[@]}"; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")

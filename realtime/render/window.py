@@ -1,4 +1,6 @@
-"""The show window: glfw, resizable, vsync, F/F11 toggles fullscreen, Esc/Q closes cleanly.
+"""The show window: glfw, resizable, vsync, F/F11 toggles fullscreen, Esc/Q closes cleanly; the
+performer's keys (`SHOW_KEYS`) go by name to whoever opened it (app.py binds them to the show's
+controls).
 
 The GL context is created through EGL (GLFW_CONTEXT_CREATION_API = EGL), the same API as the
 headless canvas: mixing an EGL standalone context with a GLX window in one process makes Xlib
@@ -10,6 +12,10 @@ from collections.abc import Callable
 
 import glfw
 import moderngl
+
+
+# keys the window hands on by name (`ShowWindow.on_key`), besides its own F/F11 and Esc/Q
+SHOW_KEYS = {glfw.KEY_N: "n", glfw.KEY_T: "t", glfw.KEY_UP: "up", glfw.KEY_DOWN: "down"}
 
 
 class WindowError(RuntimeError):
@@ -36,7 +42,9 @@ class ShowWindow:
     """A glfw window with a moderngl context; `run` draws frames until the window is closed."""
 
     def __init__(self, size: tuple[int, int] = (1280, 720), title: str = "Choreo",
-                 vsync: bool = True, fullscreen: bool = False) -> None:
+                 vsync: bool = True, fullscreen: bool = False,
+                 on_key: Callable[[str], None] | None = None) -> None:
+        self.on_key = on_key  # called (on the window's thread) with the name of a SHOW_KEYS key pressed
         glfw.ERROR_REPORTING = "raise"
         try:
             glfw.init()
@@ -100,6 +108,8 @@ class ShowWindow:
             self.request_close()
         elif key in (glfw.KEY_F, glfw.KEY_F11):
             self.toggle_fullscreen()
+        elif key in SHOW_KEYS and self.on_key is not None:
+            self.on_key(SHOW_KEYS[key])
 
     def run(self, draw: Callable[[tuple[int, int]], None], max_frames: int | None = None) -> int:
         """Draws frames (draw(framebuffer_size), then swap, paced by vsync) until closed or
