@@ -67,8 +67,8 @@ class EngineStats:
     idle_frames: int = 0
     deadline_misses: int = 0
     resets: int = 0
-    songs: int = 0  # new-song cues (OSC) the style recogniser took
-    tempo_levels: int = 0  # tempo levels set or handed back by hand (OSC x2 / half / auto, a new song)
+    songs: int = 0  # new-song cues (OSC or the window's N) the style recogniser took
+    tempo_levels: int = 0  # tempo levels set or handed back by hand (x2 / half / auto, a new song)
     # The latest 100k frame costs (over an hour at 25 fps): bounded, so a long show stays flat.
     frame_costs_us: deque[float] = field(default_factory=lambda: deque(maxlen=100_000))
     last_bpm: float = 0.0

@@ -58,10 +58,10 @@ TOOTH_WEIGHTS = _TOOTH_SHARE / _TOOTH_SHARE.sum()
 # the onset envelope, of tempo and phase alike: the flux per band group weighed so, the kick's (< 130 Hz)
 # four times; it marks the beat rather than the off-beat (before issue 16: everything below 300 Hz twice)
 BEAT_BANDS = (4.0, 1.0, 1.0, 1.0)
-COMB_FLOOR = 1e-3
+COMB_FLOOR = 1e-3  # added to the comb (a correlation) before its log: no candidate scores -inf
 # a level set by hand (``TempoEstimator.prefer``): a log-Gaussian this wide (octaves) around the tempo
 # asked for, which then follows the tempo found (drift), so the comb picks the exact tempo near it
-PREFER_SIGMA_OCTAVES = 0.1  # added to the comb (a correlation) before its log: no candidate scores -inf
+PREFER_SIGMA_OCTAVES = 0.1
 
 
 @dataclass(frozen=True)
