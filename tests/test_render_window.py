@@ -157,7 +157,7 @@ def test_app_window_keys_cue_a_new_song_and_set_the_tempo_level(tmp_path):
     """The show in a window: N (a new song) and Up (the tempo x2) pressed on the keyboard reach the
     running engine as the OSC commands do (report.json counts them), with no control port open."""
     out = tmp_path / "show"
-    app = subprocess.Popen([sys.executable, "app.py", "--input", "demo", "--window", "--duration", "8",
+    app = subprocess.Popen([sys.executable, "app.py", "--input", "demo", "--window", "--duration", "12",
                             "--osc", "none", "--control-port", "0", "--out", str(out)],
                            cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
