@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import shlex
 import sys
 import time
 from dataclasses import dataclass
@@ -213,7 +212,11 @@ def main(argv: list[str] | None = None) -> int:
             "shrinkage": best[0], "switch_s": best[1], "fit_seconds_early": FIT_SECONDS,
             "cross_validation_grid": {f"{k:g} {w:g}": cv[k, w][0] for k, w in grid}, "data_sha256": data_hash(root),
             "train_ids": [s.id for s in train], "valid_ids": [s.id for s in valid],
-            "command": "python -m models.train_style " + shlex.join(argv if argv is not None else sys.argv[1:]),
+            # what decides the model (the data is its sha256 above; where files lie and a cache do not)
+            "command": " ".join(["python -m models.train_style"]
+                                + [f"--{name} {value:g}" for name, value in (("shrinkage", args.shrinkage),
+                                                                              ("switch", args.switch))
+                                   if value is not None]),
             "cross_validation": {"kind": "leave one train song out (T_1 and T_9 share one)", **cv[best][0],
                                  "per_song": cv[best][1]},
             "valid": {**summarise(valid_rows), "per_song": valid_rows},
