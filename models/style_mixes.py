@@ -95,7 +95,11 @@ def main(argv: list[str] | None = None) -> int:
         for a in songs:
             for b in songs:
                 if a["style"] != b["style"]:
-                    results.append(pair(root, a["id"], b["id"], b["style"], Path(folder)))
+                    try:
+                        results.append(pair(root, a["id"], b["id"], b["style"], Path(folder)))
+                    except (OSError, RuntimeError, ValueError) as error:  # a missing, broken or odd song
+                        print(f"style_mixes: {a['id']} into {b['id']}: {error}", file=sys.stderr)
+                        return 2
                     r = results[-1]
                     print(f"{r['first']:>5} -> {r['second']:<5} right {r['without_cue_s']:5.1f} s after the change, "
                           f"{r['with_cue_s']:5.1f} s with /choreo/song", flush=True)
