@@ -69,6 +69,18 @@ def run_cli(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "realtime.beats", *args], cwd=REPO, capture_output=True,
                           text=True, timeout=120)
 
+@pytest.mark.skipif(not GTZAN.is_dir(), reason=f"shared GTZAN data not found at {GTZAN}")
+def test_the_level_button_puts_clips_at_a_wrong_level_right() -> None:
+    """The operator's x2 / half button pressed 8 s into the real recordings tracked at twice or half
+    their tempo: measured on beats-gtzan, 9 clips, mean beat F from 10 s 0.616 -> 0.863, 8 better."""
+    clips = evaluate.gtzan_clips(SHARED)
+    results = {"beats-gtzan": evaluate.evaluate_set(clips, with_aubio=False)}
+    rows = evaluate.level_button(results, {"beats-gtzan": clips}, evaluate.BeatTracker, 8.0)
+    assert len(rows) >= 5
+    assert np.mean([r["F_with"] for r in rows]) > np.mean([r["F_without"] for r in rows]) + 0.15
+    assert sum(r["F_with"] > r["F_without"] for r in rows) >= 0.7 * len(rows)
+
+
 def test_cli_prints_beats_of_a_click_file(tmp_path: Path) -> None:
     rate, bpm = 48000, 120.0
     signal = np.zeros(12 * rate, np.float32)

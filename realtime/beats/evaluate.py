@@ -118,15 +118,20 @@ def blocks(path: Path) -> Iterator[tuple[np.ndarray, int, int]]:
             yield block.samples, block.start, block.sample_rate
 
 
-def track_file(path: Path, make: Callable[[int], BeatTracker] = BeatTracker) -> Tracked:
-    """Online beats, downbeats and meters of our tracker on a file."""
+def track_file(path: Path, make: Callable[[int], BeatTracker] = BeatTracker,
+               press: tuple[float, float] | None = None) -> Tracked:
+    """Online beats, downbeats and meters of our tracker on a file; `press` (seconds, factor): the
+    operator's x2 / half button (`BeatTracker.set_level`) pressed then (retried until it takes)."""
     tracker: BeatTracker | None = None
     beats: list[float] = []
     downbeats: list[float] = []
     meters: list[int] = []
+    pressed = press is None
     for samples, start, rate in blocks(path):
         if tracker is None:
             tracker = make(rate)
+        if not pressed and start / rate >= press[0]:
+            pressed = tracker.set_level(press[1])
         for state in tracker.process(samples, start):
             if state.beat:
                 beats.append(state.beat_sample / rate)
@@ -255,6 +260,26 @@ def evaluate_set(clips: list[Clip], with_aubio: bool = True, make: Callable[[int
     return {"clips": per_clip, "mean": mean}
 
 
+def level_button(results: dict[str, dict], sets: dict[str, list[Clip]], make: Callable[[int], BeatTracker],
+                 at_s: float) -> list[dict]:
+    """Every clip tracked at twice or half its tempo, again with the button that undoes it pressed
+    at `at_s` (an operator who hears it): beat F from 2 s after the press, without and with it."""
+    rows = []
+    for name, clips in sets.items():
+        for clip in clips:
+            level = results[name]["clips"][clip.name]["ours"]["level"]
+            if level not in ("x2", "x1/2"):
+                continue
+            reference = np.loadtxt(clip.beats, ndmin=1)
+            after = lambda times: mir_eval.beat.trim_beats(times[times >= at_s + 2.0], 0.0)
+            plain = track_file(clip.audio, make).beats
+            pressed = track_file(clip.audio, make, (at_s, 0.5 if level == "x2" else 2.0)).beats
+            rows.append({"set": name, "clip": clip.name, "level": level,
+                         "F_without": mir_eval.beat.f_measure(after(reference), after(plain)),
+                         "F_with": mir_eval.beat.f_measure(after(reference), after(pressed))})
+    return rows
+
+
 def markdown(results: dict[str, dict]) -> str:
     lines = ["| set | clips | system | F (±70 ms) | CMLt | AMLt | wrong tempo level | lock-on (median) | downbeat F "
              "| meter right |", "|---|---|---|---|---|---|---|---|---|---|"]
@@ -294,6 +319,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--bar-model", type=Path, help="downbeat model JSON (default: the shipped one)")
     parser.add_argument("--tempo-model", type=Path, help="tempo prior JSON (default: the shipped one)")
     parser.add_argument("--onset-model", type=Path, help="beat activation JSON (default: the shipped one)")
+    parser.add_argument("--level-button", type=float, metavar="SECONDS",
+                        help="also re-track every clip at twice or half its tempo with the x2 / half button "
+                             "pressed at SECONDS, and print its beat F from 2 s after, without and with it")
     args = parser.parse_args(argv)
     keys = [k.strip() for k in args.sets.split(",") if k.strip()]
     unknown = [k for k in keys if k not in SET_NAMES]
@@ -325,6 +353,16 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     results = {name: evaluate_set(clips, not args.no_aubio, make, args.peers) for name, clips in sets.items()}
     print(markdown(results))
+    if args.level_button is not None:
+        rows = level_button(results, sets, make, args.level_button)
+        results["level_button"] = {"at_s": args.level_button, "clips": rows}
+        for row in rows:
+            print(f"{row['set']} {row['clip']} at {row['level']}: beat F from {args.level_button + 2:g} s "
+                  f"{row['F_without']:.3f} -> {row['F_with']:.3f} with the button")
+        if rows:
+            print(f"{len(rows)} clips at x2 or x1/2: mean beat F {np.mean([r['F_without'] for r in rows]):.3f} -> "
+                  f"{np.mean([r['F_with'] for r in rows]):.3f}, better on "
+                  f"{sum(r['F_with'] > r['F_without'] for r in rows)}")
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps(results, indent=1))
     print(f"wrote {args.json}")
